@@ -22,8 +22,8 @@ import time
 import numpy as np
 import open3d as o3d
 
-from recon.camera import Camera, ring_rig
-from recon.hull import (
+from hulltrack.recon.camera import Camera, ring_rig
+from hulltrack.recon.hull import (
     Carver,
     Grid,
     open3d_camera,

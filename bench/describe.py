@@ -24,14 +24,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 from scipy.stats import binned_statistic_2d
 
-from descriptors.codebook import Codebook
-from descriptors.shape_context import contour_points, shape_contexts
-from descriptors.volume import volume_descriptor
-from motion.procedural import procedural_motion
-from recon.camera import ring_rig
-from recon.hull import Carver, Grid, surface_voxels, voxel_points
-from tools.studio.body import BodyModel
-from tools.studio.render import StudioRenderer
+from hulltrack.descriptors.codebook import Codebook
+from hulltrack.descriptors.shape_context import contour_points, shape_contexts
+from hulltrack.descriptors.volume import volume_descriptor
+from hulltrack.motion.procedural import procedural_motion
+from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.hull import Carver, Grid, surface_voxels, voxel_points
+from hulltrack.tools.studio.body import BodyModel
+from hulltrack.tools.studio.render import StudioRenderer
 
 
 def best_ms(fn, repeats: int = 30) -> float:

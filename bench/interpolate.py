@@ -42,15 +42,15 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np
 
-from descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer
-from descriptors.path_features import path_volume_descriptors
-from descriptors.volume import volume_descriptor
-from motion.paths import transition_paths
-from motion.skeleton import Motion, forward_kinematics, heading, remove_heading
-from recon.camera import ring_rig
-from recon.hull import Carver, Grid, surface_voxels, voxel_points
-from tools.studio.body import BodyModel
-from tools.studio.render import StudioRenderer
+from hulltrack.descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer
+from hulltrack.descriptors.path_features import path_volume_descriptors
+from hulltrack.descriptors.volume import volume_descriptor
+from hulltrack.motion.paths import transition_paths
+from hulltrack.motion.skeleton import Motion, forward_kinematics, heading, remove_heading
+from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.hull import Carver, Grid, surface_voxels, voxel_points
+from hulltrack.tools.studio.body import BodyModel
+from hulltrack.tools.studio.render import StudioRenderer
 
 DATA = Path(os.environ.get("HULLTRACK_SHARED_DATA", REPO.parent / "shared" / "data"))
 VOLUME = ((-1.1, -1.1, 0.0), (1.1, 1.1, 2.2))
@@ -58,10 +58,10 @@ VOLUME = ((-1.1, -1.1, 0.0), (1.1, 1.1, 2.2))
 
 def load_clips(source: str, jog_clips: list[str]) -> tuple[Motion, list[Motion]]:
     if source == "procedural":
-        from motion.procedural import procedural_motion
+        from hulltrack.motion.procedural import procedural_motion
 
         return procedural_motion("walk", 90, seed=0), [procedural_motion("jog", 60, seed=1)]
-    from motion.mocap import load_cmu35_walkjog
+    from hulltrack.motion.mocap import load_cmu35_walkjog
 
     # all clips from the .mat (its 35_01 is 35_01.amc[0::4]): one skeleton, 30 fps
     clips = load_cmu35_walkjog(DATA / "mocap" / "cmu" / "035" / "cmu35WalkJog.mat")

@@ -28,12 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import open3d as o3d
 
-from motion.procedural import procedural_motion
-from recon.camera import ring_rig
-from recon.capture import CaptureWriter
-from recon.silhouette import extract_silhouette
-from tools.studio import BodyModel, StudioRenderer, place_motion
-from tools.studio.render import _pixel_dirs
+from hulltrack.motion.procedural import procedural_motion
+from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.capture import CaptureWriter
+from hulltrack.recon.silhouette import extract_silhouette
+from hulltrack.tools.studio import BodyModel, StudioRenderer, place_motion
+from hulltrack.tools.studio.render import _pixel_dirs
 
 
 def _full_cast(renderer: StudioRenderer, body: BodyModel, pose, root, dirs) -> int:

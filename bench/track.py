@@ -35,11 +35,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np
 import torch
 
-from motion.gpdm import GPDMConfig, fit_gpdm
-from motion.procedural import GAITS, procedural_motion, procedural_sequence
-from motion.skeleton import forward_kinematics
-from tracker.filter import MultiModelFilter, TrackerConfig
-from tracker.likelihood import observation_ok
+from hulltrack.motion.gpdm import GPDMConfig, fit_gpdm
+from hulltrack.motion.procedural import GAITS, procedural_motion, procedural_sequence
+from hulltrack.motion.skeleton import forward_kinematics
+from hulltrack.tracker.filter import MultiModelFilter, TrackerConfig
+from hulltrack.tracker.likelihood import observation_ok
 
 
 def stand_in_bank(actions, frames: int, iters: int, feature_dim: int, seed: int = 0,

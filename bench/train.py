@@ -34,10 +34,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from motion.bank import ActionData, build_bank
-from motion.gpdm import GPDMConfig
-from motion.paths import pose_frame_positions
-from motion.procedural import procedural_motion
+from hulltrack.motion.bank import ActionData, build_bank
+from hulltrack.motion.gpdm import GPDMConfig
+from hulltrack.motion.paths import pose_frame_positions
+from hulltrack.motion.procedural import procedural_motion
 
 ORDER = ("walk", "jog", "slow_walk", "fast_walk", "stride", "stop_and_start")
 FEATURE_DIM = 1152

@@ -64,9 +64,9 @@ from scipy import ndimage
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from descriptors.shape_context import N_POINTS, shape_contexts
-from descriptors.volume import volume_descriptor
-from motion.skeleton import BONES
+from hulltrack.descriptors.shape_context import N_POINTS, shape_contexts
+from hulltrack.descriptors.volume import volume_descriptor
+from hulltrack.motion.skeleton import BONES
 
 # defaults (see the module docstring and bench/interpolate.py for the measurements)
 MATCH_3D, RIDE_3D, RIDE_2D = "ride", "bone", "joint"

@@ -146,4 +146,4 @@ def shape_context_feature(mask: np.ndarray, codebook, n: int = N_POINTS,
 
 
 # INTERFACES.md names the codebook beside the contexts
-from descriptors.codebook import Codebook, CodebookSizeError  # noqa: F401
+from hulltrack.descriptors.codebook import Codebook, CodebookSizeError  # noqa: F401

@@ -184,4 +184,4 @@ def descriptor_images(
 
 
 # INTERFACES.md names the normalizer beside the descriptor
-from descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer  # noqa: F401
+from hulltrack.descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer  # noqa: F401

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from motion.retarget import Y_UP_TO_WORLD, SourceMotion, SourceSkeleton, decode_channels
+from hulltrack.motion.retarget import Y_UP_TO_WORLD, SourceMotion, SourceSkeleton, decode_channels
 
 _DOF = {"rx": "Xrotation", "ry": "Yrotation", "rz": "Zrotation",
         "tx": "Xposition", "ty": "Yposition", "tz": "Zposition"}

@@ -83,10 +83,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer
-from motion.gpdm import GPDM, GPDMConfig, fit_gpdm
-from motion.paths import TransitionPath, find_end_points, pose_frame_positions, transition_paths
-from motion.skeleton import POSE_DIM, Motion, remove_heading
+from hulltrack.descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer
+from hulltrack.motion.gpdm import GPDM, GPDMConfig, fit_gpdm
+from hulltrack.motion.paths import TransitionPath, find_end_points, pose_frame_positions, transition_paths
+from hulltrack.motion.skeleton import POSE_DIM, Motion, remove_heading
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"

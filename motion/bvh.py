@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from motion.retarget import (
+from hulltrack.motion.retarget import (
     Y_UP_TO_WORLD,
     SourceMotion,
     SourceSkeleton,

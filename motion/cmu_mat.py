@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import scipy.io
 
-from motion.asf_amc import read_asf
-from motion.retarget import SourceMotion, SourceSkeleton, decode_channels
+from hulltrack.motion.asf_amc import read_asf
+from hulltrack.motion.retarget import SourceMotion, SourceSkeleton, decode_channels
 
 MAT_FPS = 30.0
 # GPmat datasets/lvmLoadData.m, case 'cmu35WalkJog'

@@ -35,8 +35,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from motion.rotations import slerp_pairs, smoothstep
-from motion.skeleton import N_JOINTS, POSE_DIM, Motion, forward_kinematics, heading, remove_heading
+from hulltrack.motion.rotations import slerp_pairs, smoothstep
+from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Motion, forward_kinematics, heading, remove_heading
 
 __all__ = [
     "crossfade",

@@ -22,12 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from motion.asf_amc import read_amc, read_asf
-from motion.bvh import read_bvh
-from motion.cmu_mat import clip_action, read_cmu35_walkjog
-from motion.resample import resample
-from motion.retarget import NAMING_BY_NAME, Naming, SourceMotion, detect_naming, retarget
-from motion.skeleton import Motion, Skeleton
+from hulltrack.motion.asf_amc import read_amc, read_asf
+from hulltrack.motion.bvh import read_bvh
+from hulltrack.motion.cmu_mat import clip_action, read_cmu35_walkjog
+from hulltrack.motion.resample import resample
+from hulltrack.motion.retarget import NAMING_BY_NAME, Naming, SourceMotion, detect_naming, retarget
+from hulltrack.motion.skeleton import Motion, Skeleton
 
 # action ids of the subject-13 label files (data README section 2b)
 CMU13_ACTIONS = {1: "jumpjack", 2: "jog", 3: "squat", 4: "kneeraise", 5: "armcircle",

@@ -84,7 +84,7 @@ from scipy.ndimage import maximum_filter
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from motion.skeleton import N_JOINTS, POSE_DIM, Motion, Skeleton, forward_kinematics, remove_heading
+from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Motion, Skeleton, forward_kinematics, remove_heading
 
 __all__ = [
     "TransitionPath",

@@ -50,8 +50,8 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
-from motion.rotations import slerp_pairs, smoothstep
-from motion.skeleton import JOINT_INDEX, N_JOINTS, POSE_DIM, Motion, Skeleton, forward_kinematics
+from hulltrack.motion.rotations import slerp_pairs, smoothstep
+from hulltrack.motion.skeleton import JOINT_INDEX, N_JOINTS, POSE_DIM, Motion, Skeleton, forward_kinematics
 
 __all__ = [
     "ACTIONS",

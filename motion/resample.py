@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from motion.skeleton import N_JOINTS, POSE_DIM, Motion
+from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Motion
 
 
 def continuous_rotvecs(rotations: np.ndarray | Rotation) -> np.ndarray:

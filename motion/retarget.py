@@ -56,8 +56,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from motion.resample import continuous_rotvecs
-from motion.skeleton import JOINT_INDEX, JOINTS, N_JOINTS, PARENTS, POSE_DIM, Motion, Skeleton
+from hulltrack.motion.resample import continuous_rotvecs
+from hulltrack.motion.skeleton import JOINT_INDEX, JOINTS, N_JOINTS, PARENTS, POSE_DIM, Motion, Skeleton
 
 # metres per CMU length unit: ASF "length 0.45" means 1 unit = 1/0.45 inch (also cgspeed BVH)
 CMU_UNIT = 0.0254 / 0.45

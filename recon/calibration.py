@@ -29,7 +29,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from recon.camera import Camera
+from hulltrack.recon.camera import Camera
 
 __all__ = [
     "FORMAT_VERSION",

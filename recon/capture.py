@@ -34,9 +34,9 @@ from typing import Any, Self
 import cv2
 import numpy as np
 
-from motion.skeleton import Motion, load_motion, save_motion
-from recon.calibration import load_calibration, save_calibration
-from recon.camera import Camera
+from hulltrack.motion.skeleton import Motion, load_motion, save_motion
+from hulltrack.recon.calibration import load_calibration, save_calibration
+from hulltrack.recon.camera import Camera
 
 FORMAT_VERSION = 1
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov")

@@ -59,7 +59,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from recon.camera import Camera
+from hulltrack.recon.camera import Camera
 
 __all__ = [
     "Carver",

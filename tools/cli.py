@@ -44,7 +44,7 @@ def _recon_args(p: argparse.ArgumentParser) -> None:
 
 
 def _recon_settings(args):
-    from tools.pipeline import ReconSettings
+    from hulltrack.tools.pipeline import ReconSettings
 
     return ReconSettings(voxel=args.voxel, backend=args.backend, tolerance=args.tolerance,
                          use_color=args.use_color)
@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from tools import commands
+    from hulltrack.tools import commands
 
     try:
         return int(getattr(commands, "cmd_" + args.command.replace("-", "_"))(args) or 0)

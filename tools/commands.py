@@ -10,7 +10,7 @@ import numpy as np
 
 def _motion_from_args(args):
     """The Motion a ``synth`` call asks for: a mocap file or procedural actions."""
-    from motion.mocap import load_mocap
+    from hulltrack.motion.mocap import load_mocap
 
     if args.bvh is not None:
         motion = load_mocap(args.bvh, fps=args.fps)
@@ -19,7 +19,7 @@ def _motion_from_args(args):
             raise ValueError("--amc needs --asf (the skeleton file)")
         motion = load_mocap(args.amc, asf=args.asf, fps=args.fps)
     else:
-        from motion.procedural import ACTIONS, procedural_sequence
+        from hulltrack.motion.procedural import ACTIONS, procedural_sequence
 
         actions = [a.strip() for a in args.motion.split(",") if a.strip()]
         unknown = [a for a in actions if a not in ACTIONS]
@@ -37,7 +37,7 @@ def _motion_from_args(args):
 
 def body_params(which: str):
     """The procedural training subject, or the test subject with other proportions."""
-    from motion.procedural import BodyParams
+    from hulltrack.motion.procedural import BodyParams
 
     if which == "training":
         return BodyParams()
@@ -46,16 +46,16 @@ def body_params(which: str):
 
 
 def cmd_synth(args) -> int:
-    from recon.camera import ring_rig
-    from tools.studio.synth import synthesize_capture
+    from hulltrack.recon.camera import ring_rig
+    from hulltrack.tools.studio.synth import synthesize_capture
 
     motion = _motion_from_args(args)
     cameras = ring_rig(n=args.cameras, size=args.size)
     out = synthesize_capture(motion, args.out, cameras=cameras, size=args.size, fps=args.fps,
                              seed=args.seed, placement=args.placement)
     if args.rrd is not None:
-        from recon.capture import Capture
-        from tools.pipeline import log_capture
+        from hulltrack.recon.capture import Capture
+        from hulltrack.tools.pipeline import log_capture
 
         log_capture(Capture.open(out), args.rrd)
         print(f"wrote {args.rrd}")
@@ -65,9 +65,9 @@ def cmd_synth(args) -> int:
 
 
 def cmd_reconstruct(args) -> int:
-    from recon.capture import Capture
-    from tools.cli import _recon_settings
-    from tools.pipeline import reconstruct
+    from hulltrack.recon.capture import Capture
+    from hulltrack.tools.cli import _recon_settings
+    from hulltrack.tools.pipeline import reconstruct
 
     cap = Capture.open(args.capture)
     hulls = reconstruct(cap, _recon_settings(args), rrd=args.rrd,
@@ -85,9 +85,9 @@ def cmd_reconstruct(args) -> int:
 
 
 def cmd_describe(args) -> int:
-    from recon.capture import Capture
-    from tools.cli import _recon_settings
-    from tools.pipeline import describe
+    from hulltrack.recon.capture import Capture
+    from hulltrack.tools.cli import _recon_settings
+    from hulltrack.tools.pipeline import describe
 
     cap = Capture.open(args.capture)
     fs, _ = describe(cap, _recon_settings(args), feature=args.feature, camera=args.camera,
@@ -98,8 +98,8 @@ def cmd_describe(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from tools.cli import _recon_settings
-    from tools.pipeline import train
+    from hulltrack.tools.cli import _recon_settings
+    from hulltrack.tools.pipeline import train
 
     actions = {}
     for spec in args.action:
@@ -115,8 +115,8 @@ def cmd_train(args) -> int:
 
 
 def cmd_track(args) -> int:
-    from tools.cli import _recon_settings
-    from tools.pipeline import track
+    from hulltrack.tools.cli import _recon_settings
+    from hulltrack.tools.pipeline import track
 
     out = track(args.capture, args.bank, method=args.method, particles=args.particles,
                 seed=args.seed, recon=_recon_settings(args), out=args.out, rrd=args.rrd)
@@ -125,7 +125,7 @@ def cmd_track(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from tools.pipeline import evaluate
+    from hulltrack.tools.pipeline import evaluate
 
     report = evaluate(args.track)
     print(f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames")
@@ -139,7 +139,7 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_experiment(args) -> int:
-    from tools.experiment import run_experiment
+    from hulltrack.tools.experiment import run_experiment
 
     run_experiment(data=args.data, out=args.out, quick=args.quick,
                    sets=[int(s) for s in args.sets.split(",")])
@@ -147,7 +147,7 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from tools.demo import run_demo
+    from hulltrack.tools.demo import run_demo
 
     run_demo(out=args.out, rrd=args.rrd, size=args.size, particles=args.particles, seed=args.seed)
     return 0

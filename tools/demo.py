@@ -22,11 +22,11 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
              train_frames: int = 90, test_frames: int = 60, iters: int | None = None,
              progress: bool = True) -> dict:
     """Run the demo; returns the results dict (also written to ``out/results.json``)."""
-    from motion.procedural import procedural_sequence
-    from recon.camera import ring_rig
-    from tools.commands import body_params
-    from tools.pipeline import ReconSettings, evaluate, track, train
-    from tools.studio.synth import synthesize_capture
+    from hulltrack.motion.procedural import procedural_sequence
+    from hulltrack.recon.camera import ring_rig
+    from hulltrack.tools.commands import body_params
+    from hulltrack.tools.pipeline import ReconSettings, evaluate, track, train
+    from hulltrack.tools.studio.synth import synthesize_capture
 
     t0 = time.perf_counter()
     out = Path(out)

@@ -311,7 +311,7 @@ class MotionSource:
         self._files: dict[str, object] = {}
 
     def _full(self, clip: Clip):
-        from motion.mocap import MocapDefectWarning, load_cmu35_walkjog, load_mocap
+        from hulltrack.motion.mocap import MocapDefectWarning, load_cmu35_walkjog, load_mocap
 
         key = clip.source + (f":{clip.mat_clip}" if clip.mat_clip else "")
         if key not in self._files:
@@ -327,7 +327,7 @@ class MotionSource:
 
     def clip(self, clip: Clip):
         """The window as a Motion labelled with the clip's action, named by ``clip.key``."""
-        from motion.skeleton import Motion
+        from hulltrack.motion.skeleton import Motion
 
         full = self._full(clip)
         stop = len(full) if clip.stop is None else clip.stop
@@ -346,7 +346,7 @@ class MotionSource:
         (``phase_offset``, within its first ``PHASE_SEARCH`` frames, keeping enough frames for
         its windows), then ``crossfade``.
         """
-        from motion.crossfade import crossfade, phase_offset, transition_windows
+        from hulltrack.motion.crossfade import crossfade, phase_offset, transition_windows
 
         motions = [self.clip(c) for c in seq.clips]
         if len(motions) == 1:
@@ -372,8 +372,8 @@ def _seed(name: str, base: int) -> int:
 
 def render(motion, path: Path, spec: dict, settings: Settings, progress: bool = True) -> Path:
     """Synthesize ``motion`` into ``path`` unless a capture of the same spec is there."""
-    from recon.camera import ring_rig
-    from tools.studio.synth import synthesize_capture
+    from hulltrack.recon.camera import ring_rig
+    from hulltrack.tools.studio.synth import synthesize_capture
 
     spec = dict(spec, size=list(settings.size), cameras=8, seed=_seed(path.name, settings.seed))
     side = path.with_name(path.name + ".spec.json")
@@ -411,7 +411,7 @@ def nearest_pose_mm(train_poses: np.ndarray, test) -> np.ndarray:
     """
     from scipy.spatial.distance import cdist
 
-    from motion.skeleton import N_JOINTS, forward_kinematics, remove_heading
+    from hulltrack.motion.skeleton import N_JOINTS, forward_kinematics, remove_heading
 
     pt = forward_kinematics(test.skeleton, remove_heading(test.poses)).reshape(len(test), -1)
     pr = forward_kinematics(test.skeleton, remove_heading(np.asarray(train_poses)))
@@ -697,8 +697,8 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
     """
     import torch
 
-    from recon.capture import Capture
-    from tools.pipeline import ReconSettings, describe, evaluate, track, train
+    from hulltrack.recon.capture import Capture
+    from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
 
     t_start = time.perf_counter()
     data = Path(__file__).resolve().parents[2] / "shared" / "data" if data is None else Path(data)

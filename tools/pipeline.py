@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from motion.skeleton import Motion, forward_kinematics, heading, remove_heading
-from recon.capture import Capture
-from tools import rrlog
+from hulltrack.motion.skeleton import Motion, forward_kinematics, heading, remove_heading
+from hulltrack.recon.capture import Capture
+from hulltrack.tools import rrlog
 
 # The capture volume of the synthetic studio (subject on a treadmill at the origin); a real
 # capture states its own in capture.json ("volume": [[xmin, ymin, zmin], [xmax, ymax, zmax]]).
@@ -145,8 +145,8 @@ def reconstruct(cap: Capture, settings: ReconSettings = DEFAULT_RECON, rrd: Path
     A frame whose views are missing or unreadable raises an error naming the frame and the
     camera, or is skipped (an empty hull, listed in ``bad_frames``) with ``skip_bad_frames``.
     """
-    from recon.hull import Carver, Grid, carve_open3d, surface_voxels
-    from recon.silhouette import SilhouetteConfig, extract_silhouette
+    from hulltrack.recon.hull import Carver, Grid, carve_open3d, surface_voxels
+    from hulltrack.recon.silhouette import SilhouetteConfig, extract_silhouette
 
     volume = capture_volume(cap, settings)
     folder = cap.derived("hull", hull_key(cap, settings))
@@ -266,8 +266,8 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
              camera: str | None = None, rrd: Path | None = None, progress: bool = True,
              force: bool = False) -> tuple[FeatureSet, HullSet]:
     """Features of every frame (issue 4), cached beside the hulls."""
-    from descriptors.shape_context import contour_points, shape_contexts
-    from descriptors.volume import volume_descriptor
+    from hulltrack.descriptors.shape_context import contour_points, shape_contexts
+    from hulltrack.descriptors.volume import volume_descriptor
 
     if feature not in FEATURES:
         raise ValueError(f"unknown feature {feature!r}; choose one of {FEATURES}")
@@ -388,7 +388,7 @@ def path_feature_fn(feature: str, voxel: float, codebook=None, collect: list | N
     bag-of-features against the bank's codebook. ``collect``: a list that receives, per
     path, (source, target, i, j, the interpolated surface voxels of each row) for logging.
     """
-    from descriptors import path_features as pf
+    from hulltrack.descriptors import path_features as pf
 
     def volume_fn(a, b, path) -> np.ndarray:
         ha, hb = a.extra["hulls"], b.extra["hulls"]
@@ -449,9 +449,9 @@ def train(actions: dict[str, Path | list[Path]], out: Path, kind: str = "indepen
     shape-context camera, so that ``--add`` can rebuild the earlier actions' training data
     (their features come from the captures' caches) and tracking uses the same features.
     """
-    from descriptors.shape_context import Codebook
-    from motion.bank import ActionData, add_action, build_bank, load_bank
-    from motion.gpdm import GPDMConfig
+    from hulltrack.descriptors.shape_context import Codebook
+    from hulltrack.motion.bank import ActionData, add_action, build_bank, load_bank
+    from hulltrack.motion.gpdm import GPDMConfig
 
     bank = load_bank(out, expect_feature_type=feature) if add else None
     if bank is not None:
@@ -545,7 +545,7 @@ def _bank_recon(bank, fallback: ReconSettings) -> ReconSettings:
 
 def capture_features(cap: Capture, bank, recon: ReconSettings, progress: bool = True):
     """(T, F) raw features of a capture in the bank's feature type, and its hulls."""
-    from descriptors.shape_context import Codebook
+    from hulltrack.descriptors.shape_context import Codebook
 
     camera = bank.settings.get("camera")
     fs, hulls = describe(cap, recon, feature=bank.feature_type,
@@ -564,9 +564,9 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     observed and the learned features agree. ``compare``: other tracks of the same capture
     whose per-frame errors go into the recording too (the demo's Figure 14).
     """
-    from motion.bank import load_bank
-    from tracker.filter import METHODS, TrackerConfig
-    from tracker.filter import track as run_filter
+    from hulltrack.motion.bank import load_bank
+    from hulltrack.tracker.filter import METHODS, TrackerConfig
+    from hulltrack.tracker.filter import track as run_filter
 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; one of {sorted(METHODS)}")
@@ -616,8 +616,8 @@ def evaluate(track_path: Path) -> dict:
     """RMS joint error (mm, root-relative, test subject's skeleton), per action, and the
     fraction of frames whose selected model is the true action (all frames, and away from
     transitions: 15 frames either side)."""
-    from tracker.filter import load_track
-    from tracker.metrics import action_accuracy, per_action_rms_mm, pose_error
+    from hulltrack.tracker.filter import load_track
+    from hulltrack.tracker.metrics import action_accuracy, per_action_rms_mm, pose_error
 
     track_path = Path(track_path)
     meta_path = track_path.with_suffix(".json")
@@ -648,8 +648,8 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
     """A track in the studio: images, hull, true and estimated skeletons (3D and over the
     images), particles in every model's latent space with the selected model highlighted,
     and the per-frame errors of this and the compared tracks."""
-    from tracker.filter import load_track
-    from tracker.metrics import pose_error
+    from hulltrack.tracker.filter import load_track
+    from hulltrack.tracker.metrics import pose_error
 
     truth = _truth(cap)
     names = cap.camera_names

@@ -26,8 +26,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from motion.skeleton import BONES
-from recon.camera import Camera
+from hulltrack.motion.skeleton import BONES
+from hulltrack.recon.camera import Camera
 
 APP_ID = "hulltrack"
 TRUTH_COLOR = (40, 200, 80)

@@ -93,9 +93,9 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
-from motion.skeleton import POSE_DIM, Skeleton, forward_kinematics
-from tracker.likelihood import ModelLikelihood, normalize_log_weights, observation_ok
-from tracker.resampling import SCHEMES
+from hulltrack.motion.skeleton import POSE_DIM, Skeleton, forward_kinematics
+from hulltrack.tracker.likelihood import ModelLikelihood, normalize_log_weights, observation_ok
+from hulltrack.tracker.resampling import SCHEMES
 
 __all__ = [
     "METHODS",

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from motion.skeleton import N_JOINTS, POSE_DIM, Skeleton, forward_kinematics, remove_heading
+from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Skeleton, forward_kinematics, remove_heading
 
 __all__ = [
     "PoseError",

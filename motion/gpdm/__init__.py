@@ -5,7 +5,7 @@ posterior), ``model`` (the fitted ``GPDM`` and its fast ``GPDMPredictor``), ``tr
 (``GPDMConfig``, ``fit_gpdm``: PCA initialization and L-BFGS MAP learning).
 """
 
-from motion.gpdm.model import FORMAT_VERSION, GPDM, GPDMFormatError, GPDMPredictor
-from motion.gpdm.train import GPDMConfig, fit_gpdm
+from hulltrack.motion.gpdm.model import FORMAT_VERSION, GPDM, GPDMFormatError, GPDMPredictor
+from hulltrack.motion.gpdm.train import GPDMConfig, fit_gpdm
 
 __all__ = ["FORMAT_VERSION", "GPDM", "GPDMConfig", "GPDMFormatError", "GPDMPredictor", "fit_gpdm"]

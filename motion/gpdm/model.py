@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from motion.gpdm.kernels import LinearKernel, RBFKernel, RBFLinearKernel, gram
-from motion.gpdm.objective import HyperParams, dynamics_pairs
+from hulltrack.motion.gpdm.kernels import LinearKernel, RBFKernel, RBFLinearKernel, gram
+from hulltrack.motion.gpdm.objective import HyperParams, dynamics_pairs
 
 Tensor = torch.Tensor
 

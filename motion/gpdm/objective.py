@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from motion.gpdm.kernels import RBFKernel, RBFLinearKernel, add_diagonal, squared_distances
+from hulltrack.motion.gpdm.kernels import RBFKernel, RBFLinearKernel, add_diagonal, squared_distances
 
 Tensor = torch.Tensor
 

@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from motion.gpdm.model import GPDM
-from motion.gpdm.objective import (
+from hulltrack.motion.gpdm.model import GPDM
+from hulltrack.motion.gpdm.objective import (
     Box,
     GPDMData,
     HyperParams,

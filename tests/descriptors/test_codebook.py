@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from descriptors.codebook import Codebook, CodebookSizeError
-from descriptors.shape_context import contour_points, shape_context_feature, shape_contexts
+from hulltrack.descriptors.codebook import Codebook, CodebookSizeError
+from hulltrack.descriptors.shape_context import contour_points, shape_context_feature, shape_contexts
 
 from .test_shape_context import figure_mask
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer, nn_sq_distances
+from hulltrack.descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer, nn_sq_distances
 
 
 def trajectory(rng, t=300, d=1152):

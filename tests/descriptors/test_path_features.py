@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from descriptors.codebook import Codebook
-from descriptors.path_features import (
+from hulltrack.descriptors.codebook import Codebook
+from hulltrack.descriptors.path_features import (
     correspondences,
     interpolate_points,
     interpolate_points_2d,
@@ -16,9 +16,9 @@ from descriptors.path_features import (
     revoxelize,
     solid_surface,
 )
-from descriptors.shape_context import contour_points, shape_contexts
-from descriptors.volume import volume_descriptor
-from motion.skeleton import BONES, POSE_DIM, Skeleton, forward_kinematics
+from hulltrack.descriptors.shape_context import contour_points, shape_contexts
+from hulltrack.descriptors.volume import volume_descriptor
+from hulltrack.motion.skeleton import BONES, POSE_DIM, Skeleton, forward_kinematics
 
 VOX = 0.025
 OFFSETS = np.array([
@@ -185,7 +185,7 @@ def test_correspondences_cover_both_sets(ends):
     ia, ib = correspondences(pa, pb, "nn")
     assert set(ia) == set(range(len(pa))) and set(ib) == set(range(len(pb)))
     assert len(set(zip(ia, ib))) == len(ia)
-    from descriptors.path_features import _Rider
+    from hulltrack.descriptors.path_features import _Rider
     ia, ib = correspondences(pa, pb, "ride", joints_a=ends[1],
                              rider_b=_Rider(pb, ends[3], "bone", BONES))
     assert set(ia) == set(range(len(pa))) and set(ib) == set(range(len(pb)))

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from descriptors.shape_context import (
+from hulltrack.descriptors.shape_context import (
     EmptySilhouetteWarning,
     contour_points,
     radial_edges,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from descriptors.volume import (
+from hulltrack.descriptors.volume import (
     EmptyHullWarning,
     descriptor_images,
     volume_descriptor,

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from motion.asf_amc import channel_names, read_amc, read_amc_values, read_asf
-from motion.mocap import load_mocap
-from motion.retarget import source_forward_kinematics
+from hulltrack.motion.asf_amc import channel_names, read_amc, read_amc_values, read_asf
+from hulltrack.motion.mocap import load_mocap
+from hulltrack.motion.retarget import source_forward_kinematics
 
 UNIT = 0.0254 / 0.45
 

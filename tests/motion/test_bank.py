@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from motion.bank import (
+from hulltrack.motion.bank import (
     FORMAT_VERSION,
     MANIFEST,
     ActionData,
@@ -22,9 +22,9 @@ from motion.bank import (
     build_bank,
     load_bank,
 )
-from motion.gpdm import GPDMConfig
-from motion.paths import pose_frame_positions, transition_paths
-from motion.procedural import procedural_motion
+from hulltrack.motion.gpdm import GPDMConfig
+from hulltrack.motion.paths import pose_frame_positions, transition_paths
+from hulltrack.motion.procedural import procedural_motion
 
 N_FRAMES = 50
 DIM = 24

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from motion.bvh import read_bvh
-from motion.mocap import MocapDefectWarning, load_mocap
-from motion.retarget import CMU_UNIT, source_forward_kinematics
+from hulltrack.motion.bvh import read_bvh
+from hulltrack.motion.mocap import MocapDefectWarning, load_mocap
+from hulltrack.motion.retarget import CMU_UNIT, source_forward_kinematics
 
 CHAIN = """HIERARCHY
 ROOT Hips

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import scipy.io
 
-from motion.asf_amc import read_amc, read_asf
-from motion.cmu_mat import TEST_CLIPS, TRAIN_CLIPS, read_cmu35_walkjog
-from motion.mocap import load_cmu35_walkjog, load_mocap
+from hulltrack.motion.asf_amc import read_amc, read_asf
+from hulltrack.motion.cmu_mat import TEST_CLIPS, TRAIN_CLIPS, read_cmu35_walkjog
+from hulltrack.motion.mocap import load_cmu35_walkjog, load_mocap
 
 CMU = "mocap/cmu/035"
 

@@ -7,15 +7,15 @@ import warnings
 import numpy as np
 import pytest
 
-from motion.crossfade import (
+from hulltrack.motion.crossfade import (
     crossfade,
     mean_heading,
     phase_offset,
     smoothstep_weights,
     transition_windows,
 )
-from motion.procedural import procedural_motion, transition_intervals
-from motion.skeleton import PARENTS, Motion, forward_kinematics, remove_heading
+from hulltrack.motion.procedural import procedural_motion, transition_intervals
+from hulltrack.motion.skeleton import PARENTS, Motion, forward_kinematics, remove_heading
 
 TF = 15
 
@@ -62,12 +62,14 @@ def test_length_labels_and_windows(clips):
 def test_continuous_joins(clips):
     out = crossfade(clips, TF)
     largest_within = max(_max_step(c) for c in clips)
-    assert _max_step(out) <= largest_within
+    # equal up to rounding where the largest step lies inside a clip: compare with a tolerance
+    bound = largest_within * (1 + 1e-9)
+    assert _max_step(out) <= bound
     # also across the joins in isolation: every window step is within the bound
     pos = out.positions()
     step = np.linalg.norm(np.diff(pos, axis=0), axis=2).max(axis=1)
     for a, b in transition_windows([len(c) for c in clips], TF):
-        assert step[a - 1:b].max() <= largest_within
+        assert step[a - 1:b].max() <= bound
 
 
 def test_hard_cut_is_discontinuous_where_crossfade_is_not(clips):
@@ -152,7 +154,7 @@ def test_bad_input():
 
 def test_real_subject_clips(shared_data):
     """Subject 2's walk and jog (CMU 02_01, 02_03): continuous, skeleton kept."""
-    from motion.mocap import load_mocap
+    from hulltrack.motion.mocap import load_mocap
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from motion.gpdm.kernels import LinearKernel, RBFKernel, RBFLinearKernel, gram, squared_distances
+from hulltrack.motion.gpdm.kernels import LinearKernel, RBFKernel, RBFLinearKernel, gram, squared_distances
 
 X1 = torch.tensor([[0.0, 0.0], [1.0, 0.0]], dtype=torch.float64)
 X2 = torch.tensor([[0.0, 1.0], [2.0, 2.0], [1.0, 0.0]], dtype=torch.float64)

@@ -11,7 +11,7 @@ import torch
 from scipy.spatial.distance import cdist
 from scipy.stats import multivariate_normal, norm
 
-from motion.gpdm.objective import (
+from hulltrack.motion.gpdm.objective import (
     Box,
     GPDMData,
     HyperParams,

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-import motion.gpdm.train as train_mod
-from motion.gpdm import GPDM, GPDMConfig, GPDMFormatError, fit_gpdm
-from motion.gpdm.objective import DEFAULT_BOUNDS, HyperParams
+import hulltrack.motion.gpdm.train as train_mod
+from hulltrack.motion.gpdm import GPDM, GPDMConfig, GPDMFormatError, fit_gpdm
+from hulltrack.motion.gpdm.objective import DEFAULT_BOUNDS, HyperParams
 
 
 # ----------------------------------------------------------------------------- data
@@ -266,7 +266,7 @@ def _gait_period(P: np.ndarray, lo: int = 15, hi: int = 60) -> int:
 def _loop_and_reconstruction(motion, max_iter: int = 100):
     from scipy.spatial.distance import pdist
 
-    from motion.skeleton import forward_kinematics, remove_heading
+    from hulltrack.motion.skeleton import forward_kinematics, remove_heading
 
     P = remove_heading(motion.poses)
     model, report = fit_gpdm([P], None, GPDMConfig(max_iter=max_iter))
@@ -282,7 +282,7 @@ def _loop_and_reconstruction(motion, max_iter: int = 100):
 
 
 def test_periodic_synthetic_walk_closes_a_loop_and_reconstructs():
-    from motion.procedural import procedural_motion
+    from hulltrack.motion.procedural import procedural_motion
 
     report, gap_ratio, gap_vs_half, rms_mm = _loop_and_reconstruction(
         procedural_motion("walk", 90, seed=0))
@@ -293,7 +293,7 @@ def test_periodic_synthetic_walk_closes_a_loop_and_reconstructs():
 
 
 def test_cmu_35_01_walk_closes_a_loop_and_reconstructs(shared_data):
-    from motion.mocap import load_mocap
+    from hulltrack.motion.mocap import load_mocap
 
     d = shared_data / "mocap" / "cmu" / "035"
     motion = load_mocap(d / "35_01.amc", asf=d / "35.asf", fps=30.0)

@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation, Slerp
 
-from motion.paths import (
+from hulltrack.motion.paths import (
     TransitionPath,
     _SlerpPath,
     find_end_points,
@@ -19,8 +19,8 @@ from motion.paths import (
     theta2,
     transition_paths,
 )
-from motion.procedural import procedural_motion
-from motion.skeleton import N_JOINTS, Motion, forward_kinematics, heading
+from hulltrack.motion.procedural import procedural_motion
+from hulltrack.motion.skeleton import N_JOINTS, Motion, forward_kinematics, heading
 
 
 @pytest.fixture(scope="module")
@@ -252,7 +252,7 @@ def test_bad_input(clips):
 @pytest.fixture(scope="module")
 def cmu35(request):
     data = request.getfixturevalue("shared_data")
-    mocap = pytest.importorskip("motion.mocap", reason="the mocap readers are not importable")
+    mocap = pytest.importorskip("hulltrack.motion.mocap", reason="the mocap readers are not importable")
     d = data / "mocap" / "cmu" / "035"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

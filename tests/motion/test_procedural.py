@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from motion.procedural import (
+from hulltrack.motion.procedural import (
     ACTIONS,
     DANCES,
     GAITS,
@@ -18,7 +18,7 @@ from motion.procedural import (
     procedural_sequence,
     transition_intervals,
 )
-from motion.skeleton import JOINT_INDEX, PARENTS, POSE_DIM
+from hulltrack.motion.skeleton import JOINT_INDEX, PARENTS, POSE_DIM
 
 J = JOINT_INDEX
 FPS = 30.0

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from motion.resample import continuous_rotvecs, nearest_indices, resample
-from motion.skeleton import N_JOINTS, POSE_DIM, Motion, Skeleton
+from hulltrack.motion.resample import continuous_rotvecs, nearest_indices, resample
+from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Motion, Skeleton
 
 
 def _skeleton() -> Skeleton:

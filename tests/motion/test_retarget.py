@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from motion.asf_amc import read_amc, read_asf
-from motion.bvh import read_bvh
-from motion.mocap import drop_defects, load_mocap
-from motion.retarget import (
+from hulltrack.motion.asf_amc import read_amc, read_asf
+from hulltrack.motion.bvh import read_bvh
+from hulltrack.motion.mocap import drop_defects, load_mocap
+from hulltrack.motion.retarget import (
     NAMINGS,
     _kabsch,
     _swing,
@@ -18,7 +18,7 @@ from motion.retarget import (
     fit_poses,
     retarget,
 )
-from motion.skeleton import (
+from hulltrack.motion.skeleton import (
     JOINT_INDEX,
     N_JOINTS,
     PARENTS,
@@ -99,7 +99,7 @@ def test_canonical_skeleton_is_the_template_with_the_subjects_lengths():
 
 def test_rest_convention_is_the_procedural_bodys():
     """Mocap and procedural poses mean the same: the template reproduces the procedural rest."""
-    from motion.procedural import BodyParams, body_skeleton
+    from hulltrack.motion.procedural import BodyParams, body_skeleton
 
     body = body_skeleton(BodyParams())
     np.testing.assert_allclose(canonical_skeleton(body.rest_positions()).offsets, body.offsets,

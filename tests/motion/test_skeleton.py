@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from motion.skeleton import (
+from hulltrack.motion.skeleton import (
     BONES,
     JOINT_INDEX,
     JOINTS,

@@ -8,15 +8,15 @@ import cv2
 import numpy as np
 import pytest
 
-from recon import calibration
-from recon.calibration import (
+from hulltrack.recon import calibration
+from hulltrack.recon.calibration import (
     FORMAT_VERSION,
     CalibrationError,
     import_opencv,
     load_calibration,
     save_calibration,
 )
-from recon.camera import Camera, ring_rig
+from hulltrack.recon.camera import Camera, ring_rig
 
 
 def _rig_with_distortion() -> list[Camera]:

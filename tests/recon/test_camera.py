@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from recon.camera import Camera, intrinsics, look_at, ring_rig
+from hulltrack.recon.camera import Camera, intrinsics, look_at, ring_rig
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]])
 

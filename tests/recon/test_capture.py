@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from motion.skeleton import POSE_DIM, Motion, Skeleton
-from recon.camera import ring_rig
-from recon.capture import Capture, CaptureError, CaptureWriter, frame_name
+from hulltrack.motion.skeleton import POSE_DIM, Motion, Skeleton
+from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.capture import Capture, CaptureError, CaptureWriter, frame_name
 
 SIZE = (64, 48)
 

@@ -18,8 +18,8 @@ import pytest
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
-from recon.camera import Camera, ring_rig
-from recon.hull import (
+from hulltrack.recon.camera import Camera, ring_rig
+from hulltrack.recon.hull import (
     Carver,
     Grid,
     carve_open3d,

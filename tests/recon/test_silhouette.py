@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from recon.silhouette import SilhouetteConfig, clean_mask, extract_silhouette, subtract_background
+from hulltrack.recon.silhouette import SilhouetteConfig, clean_mask, extract_silhouette, subtract_background
 
 H, W = 120, 160
 
@@ -114,9 +114,9 @@ def test_bad_input():
 
 def test_iou_against_exact_silhouettes_of_the_studio():
     """Mean IoU per view >= 0.97 on the default studio and noise level (512x384, 8 views)."""
-    from motion.procedural import procedural_motion
-    from recon.camera import ring_rig
-    from tools.studio import BodyModel, StudioRenderer, place_motion
+    from hulltrack.motion.procedural import procedural_motion
+    from hulltrack.recon.camera import ring_rig
+    from hulltrack.tools.studio import BodyModel, StudioRenderer, place_motion
 
     cams = ring_rig(8, size=(512, 384))
     renderer = StudioRenderer(cams, seed=3)

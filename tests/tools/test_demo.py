@@ -13,9 +13,9 @@ import json
 import numpy as np
 import pytest
 
-from tools import rrlog
-from tools.demo import run_demo
-from tools.pipeline import evaluate
+from hulltrack.tools import rrlog
+from hulltrack.tools.demo import run_demo
+from hulltrack.tools.pipeline import evaluate
 
 
 @pytest.fixture(scope="module")

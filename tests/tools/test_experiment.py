@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from motion.procedural import transition_intervals
-from tools import experiment as ex
+from hulltrack.motion.procedural import transition_intervals
+from hulltrack.tools import experiment as ex
 
 
 @pytest.fixture(scope="module")
@@ -159,8 +159,8 @@ def test_figure14_png(tmp_path):
 
 
 def test_nearest_pose_reference_known_answers():
-    from motion.procedural import procedural_motion
-    from tracker.metrics import pose_error
+    from hulltrack.motion.procedural import procedural_motion
+    from hulltrack.tracker.metrics import pose_error
 
     walk = procedural_motion("walk", 40, seed=0)
     jog = procedural_motion("jog", 30, seed=1)

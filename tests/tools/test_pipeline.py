@@ -11,10 +11,10 @@ import json
 import numpy as np
 import pytest
 
-from recon.capture import Capture
-from tools import rrlog
-from tools.cli import main
-from tools.pipeline import HullSet, ReconSettings, capture_volume, hull_key, reconstruct
+from hulltrack.recon.capture import Capture
+from hulltrack.tools import rrlog
+from hulltrack.tools.cli import main
+from hulltrack.tools.pipeline import HullSet, ReconSettings, capture_volume, hull_key, reconstruct
 
 SIZE = "200x150"
 

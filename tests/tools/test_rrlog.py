@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from motion.procedural import procedural_motion
-from recon.camera import ring_rig
-from recon.capture import Capture
-from tools import rrlog
-from tools.pipeline import log_capture
-from tools.studio.synth import synthesize_capture
+from hulltrack.motion.procedural import procedural_motion
+from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.capture import Capture
+from hulltrack.tools import rrlog
+from hulltrack.tools.pipeline import log_capture
+from hulltrack.tools.studio.synth import synthesize_capture
 
 
 @pytest.fixture(scope="module")

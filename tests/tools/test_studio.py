@@ -10,11 +10,11 @@ import open3d as o3d
 import pytest
 from scipy.spatial.transform import Rotation
 
-from motion.procedural import BodyParams, body_skeleton, procedural_motion
-from motion.skeleton import JOINT_INDEX, Motion, Skeleton, forward_kinematics, heading
-from recon.camera import ring_rig
-from recon.capture import Capture
-from tools.studio import (
+from hulltrack.motion.procedural import BodyParams, body_skeleton, procedural_motion
+from hulltrack.motion.skeleton import JOINT_INDEX, Motion, Skeleton, forward_kinematics, heading
+from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.capture import Capture
+from hulltrack.tools.studio import (
     BodyModel,
     BodyShape,
     StudioConfig,
@@ -22,7 +22,7 @@ from tools.studio import (
     place_motion,
     synthesize_capture,
 )
-from tools.studio.synth import mean_heading
+from hulltrack.tools.studio.synth import mean_heading
 
 
 @pytest.fixture(scope="module")
@@ -203,7 +203,7 @@ def test_synthesize_capture_writes_a_readable_capture(tmp_path):
     meta = json.loads((out / "capture.json").read_text())
     assert meta["synthetic"]["frames"] == [2, 5] and meta["synthetic"]["seed"] == 7
     truth = cap.motion()
-    from motion.resample import resample
+    from hulltrack.motion.resample import resample
 
     expect = place_motion(resample(motion, 30.0).slice(2, 5))
     np.testing.assert_allclose(truth.poses, expect.poses, atol=1e-12)

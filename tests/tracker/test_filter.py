@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tracker.filter import (
+from hulltrack.tracker.filter import (
     METHODS,
     MultiModelFilter,
     TrackerConfig,
@@ -354,10 +354,10 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def real(one_thread):
-    from motion.bank import ActionData, build_bank
-    from motion.gpdm import GPDMConfig
-    from motion.procedural import procedural_motion
-    from motion.skeleton import forward_kinematics
+    from hulltrack.motion.bank import ActionData, build_bank
+    from hulltrack.motion.gpdm import GPDMConfig
+    from hulltrack.motion.procedural import procedural_motion
+    from hulltrack.motion.skeleton import forward_kinematics
 
     proj = np.random.default_rng(0).normal(size=(51, 64))
 
@@ -377,7 +377,7 @@ def real(one_thread):
 def switching(real):
     """walk -> jog -> walk, 75 frames each (15-frame transitions), on a 1.65 m body (the
     training body is 1.75 m), another seed."""
-    from motion.procedural import BodyParams, procedural_sequence
+    from hulltrack.motion.procedural import BodyParams, procedural_sequence
 
     seq = procedural_sequence([("walk", 75), ("jog", 75), ("walk", 75)], seed=11,
                               body=BodyParams(height=1.65))
@@ -386,7 +386,7 @@ def switching(real):
 
 def test_real_training_clip_small_error(real):
     """M5 on a training clip's own features: measured 10.7 mm (walk) and 10.9 mm (jog)."""
-    from tracker.metrics import action_accuracy, pose_error
+    from hulltrack.tracker.metrics import action_accuracy, pose_error
 
     bank = real.banks["independent"]
     for a in real.acts:
@@ -400,7 +400,7 @@ def test_real_training_clip_small_error(real):
 def test_real_m5_follows_action_changes(real, switching):
     """M5's selected model is the true action on >= 90 % of the frames 20 or more frames away
     from a change of label (measured: 100 % for seeds 0-4; RMS 22-24 mm)."""
-    from tracker.metrics import action_accuracy, pose_error
+    from hulltrack.tracker.metrics import action_accuracy, pose_error
 
     seq, F = switching
     r = track(real.banks["independent"], F, "M5", seed=0)
@@ -413,7 +413,7 @@ def test_real_m5_follows_action_changes(real, switching):
 def test_real_baselines_run_and_switch(real, switching):
     """M3 / M4 on the same machinery, M1 / M2 on the unified / topological banks, whose
     selected action is the label of the nearest training sample."""
-    from tracker.metrics import action_accuracy
+    from hulltrack.tracker.metrics import action_accuracy
 
     seq, F = switching
     for method, kind in (("M4", "independent"), ("M3", "independent"), ("M1", "unified"),
@@ -441,7 +441,7 @@ def test_real_same_seed_same_track(real, switching):
 
 def test_real_lost_frames_no_nan(real, switching):
     """An empty hull (all-zero feature) and a NaN frame: re-spread, flagged, tracking resumes."""
-    from tracker.metrics import action_accuracy
+    from hulltrack.tracker.metrics import action_accuracy
 
     seq, F = switching
     F = F[:60].copy()

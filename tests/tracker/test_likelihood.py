@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tracker.likelihood import (
+from hulltrack.tracker.likelihood import (
     ModelLikelihood,
     log_likelihood,
     log_sum_exp,
@@ -85,7 +85,7 @@ def test_observation_ok():
 
 @pytest.fixture(scope="module")
 def small_gpdm():
-    from motion.gpdm import GPDMConfig, fit_gpdm
+    from hulltrack.motion.gpdm import GPDMConfig, fit_gpdm
 
     rng = np.random.default_rng(0)
     t = np.linspace(0, 4 * np.pi, 40)

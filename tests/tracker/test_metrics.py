@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from motion.skeleton import N_JOINTS, POSE_DIM, Skeleton, forward_kinematics
-from tracker.metrics import (
+from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Skeleton, forward_kinematics
+from hulltrack.tracker.metrics import (
     action_accuracy,
     per_action_rms_mm,
     per_frame_error_mm,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tracker.resampling import (
+from hulltrack.tracker.resampling import (
     SCHEMES,
     check_weights,
     counts,

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from motion.skeleton import (
+from hulltrack.motion.skeleton import (
     JOINT_INDEX,
     POSE_DIM,
     Skeleton,

@@ -29,8 +29,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from recon.camera import Camera
-from tools.studio.body import BodyModel
+from hulltrack.recon.camera import Camera
+from hulltrack.tools.studio.body import BodyModel
 
 _FLOOR, _WALL, _CEILING = 0, 1, 2
 _FAR = -1.0e6  # floor coordinate of pixels that do not see the floor (outside any shadow map)

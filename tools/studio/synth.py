@@ -15,11 +15,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from motion.skeleton import Motion, heading, remove_heading
-from recon.camera import Camera, ring_rig
-from recon.capture import CaptureWriter
-from tools.studio.body import BodyModel, BodyShape
-from tools.studio.render import StudioConfig, StudioRenderer
+from hulltrack.motion.skeleton import Motion, heading, remove_heading
+from hulltrack.recon.camera import Camera, ring_rig
+from hulltrack.recon.capture import CaptureWriter
+from hulltrack.tools.studio.body import BodyModel, BodyShape
+from hulltrack.tools.studio.render import StudioConfig, StudioRenderer
 
 PLACEMENTS = ("treadmill", "world")
 
@@ -116,7 +116,7 @@ def synthesize_capture(
     Path of the capture directory.
     """
     if abs(motion.fps - fps) > 1e-9:
-        from motion.resample import resample
+        from hulltrack.motion.resample import resample
 
         motion = resample(motion, fps)
     body_shape = BodyShape() if body_shape is None else body_shape
