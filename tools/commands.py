@@ -54,7 +54,7 @@ def cmd_synth(args) -> int:
     out = synthesize_capture(motion, args.out, cameras=cameras, size=args.size, fps=args.fps,
                              seed=args.seed, placement=args.placement)
     if args.rrd is not None:
-        from hulltrack.recon.capture import Capture
+        from hulltrack.tools.io.capture import Capture
         from hulltrack.tools.pipeline import log_capture
 
         log_capture(Capture.open(out), args.rrd)
@@ -65,7 +65,7 @@ def cmd_synth(args) -> int:
 
 
 def cmd_reconstruct(args) -> int:
-    from hulltrack.recon.capture import Capture
+    from hulltrack.tools.io.capture import Capture
     from hulltrack.tools.cli import _recon_settings
     from hulltrack.tools.pipeline import reconstruct
 
@@ -85,7 +85,7 @@ def cmd_reconstruct(args) -> int:
 
 
 def cmd_describe(args) -> int:
-    from hulltrack.recon.capture import Capture
+    from hulltrack.tools.io.capture import Capture
     from hulltrack.tools.cli import _recon_settings
     from hulltrack.tools.pipeline import describe
 

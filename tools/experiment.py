@@ -697,7 +697,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
     """
     import torch
 
-    from hulltrack.recon.capture import Capture
+    from hulltrack.tools.io.capture import Capture
     from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
 
     t_start = time.perf_counter()

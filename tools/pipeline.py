@@ -20,7 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from hulltrack.motion.skeleton import Motion, forward_kinematics, heading, remove_heading
-from hulltrack.recon.capture import Capture
+from hulltrack.tools.io.capture import Capture
 from hulltrack.tools import rrlog
 
 # The capture volume of the synthetic studio (subject on a treadmill at the origin); a real

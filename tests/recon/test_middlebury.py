@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hulltrack.recon.calibration import CalibrationError, load_middlebury
+from hulltrack.tools.io.calibration import CalibrationError, load_middlebury
 from hulltrack.recon.hull import Carver, Grid, voxel_pixels, voxel_points
 
 # name: folder, prefix, README's tight bounding box, threshold, voxel (m)

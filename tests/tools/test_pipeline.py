@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from hulltrack.recon.capture import Capture
+from hulltrack.tools.io.capture import Capture
 from hulltrack.tools import rrlog
 from hulltrack.tools.cli import main
 from hulltrack.tools.pipeline import HullSet, ReconSettings, capture_volume, hull_key, reconstruct

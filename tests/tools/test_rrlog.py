@@ -7,7 +7,7 @@ import pytest
 
 from hulltrack.motion.procedural import procedural_motion
 from hulltrack.recon.camera import ring_rig
-from hulltrack.recon.capture import Capture
+from hulltrack.tools.io.capture import Capture
 from hulltrack.tools import rrlog
 from hulltrack.tools.pipeline import log_capture
 from hulltrack.tools.studio.synth import synthesize_capture

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from hulltrack.motion.procedural import BodyParams, body_skeleton, procedural_motion
 from hulltrack.motion.skeleton import JOINT_INDEX, Motion, Skeleton, forward_kinematics, heading
 from hulltrack.recon.camera import ring_rig
-from hulltrack.recon.capture import Capture
+from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.studio import (
     BodyModel,
     BodyShape,

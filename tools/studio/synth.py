@@ -2,7 +2,7 @@
 
 The motion is placed in the studio, the subject's body (``body.BodyModel``) is posed and
 rendered from every camera (``render.StudioRenderer``), and the capture directory is written
-atomically (``recon.capture.CaptureWriter``) with the background plates, the exact silhouettes
+atomically (``tools.io.capture.CaptureWriter``) with the background plates, the exact silhouettes
 and the placed Motion as mocap ground truth, so that the rest of the pipeline cannot tell it
 from a real capture (except by the extra ground truth).
 """
@@ -17,7 +17,7 @@ from tqdm import tqdm
 
 from hulltrack.motion.skeleton import Motion, heading, remove_heading
 from hulltrack.recon.camera import Camera, ring_rig
-from hulltrack.recon.capture import CaptureWriter
+from hulltrack.tools.io.capture import CaptureWriter
 from hulltrack.tools.studio.body import BodyModel, BodyShape
 from hulltrack.tools.studio.render import StudioConfig, StudioRenderer
 

@@ -10,7 +10,7 @@ import pytest
 
 from hulltrack.motion.skeleton import POSE_DIM, Motion, Skeleton
 from hulltrack.recon.camera import ring_rig
-from hulltrack.recon.capture import Capture, CaptureError, CaptureWriter, frame_name
+from hulltrack.tools.io.capture import Capture, CaptureError, CaptureWriter, frame_name
 
 SIZE = (64, 48)
 

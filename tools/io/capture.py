@@ -3,7 +3,7 @@
 Layout::
 
     capture.json                      format_version, fps, n_frames, cameras, subject, labels
-    calibration.json                  recon/calibration.py
+    calibration.json                  tools/io/calibration.py
     backgrounds/<cam>.png             the empty studio
     frames/<cam>/<frame:06d>.png      or one video file per camera: frames/<cam>.avi | .mp4
     truth/silhouettes/<cam>/<frame:06d>.png   exact silhouettes (synthetic captures only)
@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from hulltrack.motion.skeleton import Motion, load_motion, save_motion
-from hulltrack.recon.calibration import load_calibration, save_calibration
+from hulltrack.tools.io.calibration import load_calibration, save_calibration
 from hulltrack.recon.camera import Camera
 
 FORMAT_VERSION = 1

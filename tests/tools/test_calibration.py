@@ -1,4 +1,4 @@
-"""recon/calibration.py: calibration.json round trip and errors, OpenCV FileStorage import."""
+"""tools/io/calibration.py: calibration.json round trip and errors, OpenCV FileStorage import."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hulltrack.recon import calibration
-from hulltrack.recon.calibration import (
+from hulltrack.tools.io import calibration
+from hulltrack.tools.io.calibration import (
     FORMAT_VERSION,
     CalibrationError,
     import_opencv,
