@@ -1,8 +1,13 @@
 """Calibrated pinhole cameras (OpenCV convention) and the paper's ring studio.
 
 A camera maps world points to camera coordinates by ``x_cam = R @ x_world + t`` (metres),
-OpenCV's axes (x right, y down, z forward), then through K and the distortion
-(k1 k2 p1 p2 k3, OpenCV order) to pixels.
+OpenCV's axes (x right, y down, z forward), then through the distortion (k1 k2 p1 p2 k3,
+OpenCV order) and the full K, skew K[0, 1] included, to pixels.
+
+``Camera.project_xyz`` is the one implementation of that model in the code: ``project``, the
+hull's voxel tables (recon/hull.py) and the studio renderer all call it. It is plain
+element-wise numpy, so a point's pixel is bitwise independent of the batch it is projected in.
+It agrees with ``cv2.projectPoints`` (which ignores the skew) to ~1e-9 px for a skew-free K.
 """
 
 from __future__ import annotations
@@ -73,8 +78,46 @@ class Camera:
         """(N, 3) world points -> (N, 3) camera coordinates."""
         return np.asarray(points, dtype=np.float64) @ self.R.T + self.t
 
+    def project_xyz(
+        self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Project world coordinates given as three arrays (any, equal shapes) to pixels.
+
+        The pinhole model with OpenCV's distortion (k1 k2 p1 p2 k3) and the full K:
+        ``u = K00 x_d + K01 y_d + K02``, ``v = K11 y_d + K12`` with (x_d, y_d) the distorted
+        normalized coordinates. Element-wise only (no BLAS): each point's result is bitwise
+        independent of the batch it comes in, which the hull's chunked tables rely on. With
+        K01 = 0 the skew term adds exactly 0, so skew-free cameras give the floats they gave
+        before the skew was applied.
+
+        Returns
+        -------
+        u, v : pixel coordinates (x right, y down; pixel centres at integers).
+        z : depth in the camera frame; where z <= 0 the point lies behind the camera and its
+            (u, v) is meaningless (z = 0 is guarded as OpenCV does: 1/z taken as 1).
+        """
+        R, t, K = self.R, self.t, self.K
+        xc = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]
+        yc = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]
+        zc = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            iz = np.where(zc != 0, 1.0 / zc, 1.0)  # OpenCV's guard
+            xn = xc * iz
+            yn = yc * iz
+            k1, k2, p1, p2, k3 = self.dist
+            if k1 or k2 or p1 or p2 or k3:
+                r2 = xn * xn + yn * yn
+                radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                xy2 = 2.0 * xn * yn
+                xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn)
+                yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2
+                xn, yn = xd, yd
+            u = K[0, 0] * xn + K[0, 1] * yn + K[0, 2]
+            v = K[1, 1] * yn + K[1, 2]
+        return u, v, zc
+
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Project world points to pixels, distortion included.
+        """Project world points to pixels, distortion and skew included (``project_xyz``).
 
         Parameters
         ----------
@@ -86,28 +129,28 @@ class Camera:
         depth : (N,) z in the camera frame; points with depth <= 0 lie behind the camera
             and their uv is meaningless.
         """
-        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        depth = self.to_camera(pts)[:, 2]
-        if len(pts) == 0:
-            return np.zeros((0, 2)), depth
-        rvec, _ = cv2.Rodrigues(self.R)
-        uv, _ = cv2.projectPoints(pts, rvec, self.t, self.K, self.dist)
-        return uv.reshape(-1, 2), depth
+        P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        u, v, z = self.project_xyz(P[:, 0], P[:, 1], P[:, 2])
+        return np.column_stack([u, v]), z
 
     def pixel_rays(self, uv: np.ndarray) -> np.ndarray:
         """(N, 2) pixels -> (N, 3) unit viewing-ray directions in world coordinates.
 
-        Each ray starts at ``center``; distortion is removed first (cv2.undistortPoints).
+        The inverse of ``project``: each ray starts at ``center``. The skew is taken out of u
+        first (``cv2.undistortPoints`` ignores K[0, 1]; with K01 = 0 u is left exactly as it
+        is), then the distortion is removed (cv2.undistortPoints).
         """
-        uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 1, 2)
-        norm = cv2.undistortPoints(uv, self.K, self.dist).reshape(-1, 2)
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        K = self.K
+        y_d = (uv[:, 1] - K[1, 2]) / K[1, 1]
+        skew_free = np.column_stack([uv[:, 0] - K[0, 1] * y_d, uv[:, 1]])
+        norm = cv2.undistortPoints(skew_free.reshape(-1, 1, 2), K, self.dist).reshape(-1, 2)
         d_cam = np.column_stack([norm, np.ones(len(norm))])
         d = d_cam @ self.R  # R^T d for each row
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def projection_matrix(self) -> np.ndarray:
-        """(3, 4) P = K [R | t] (ignores distortion; ``project`` ignores the skew K[0, 1],
-        as OpenCV does, so the two agree for the skew-free K of every studio camera)."""
+        """(3, 4) P = K [R | t]: ``project`` of a distortion-free camera, skew included."""
         return self.K @ np.column_stack([self.R, self.t])
 
 

@@ -17,7 +17,9 @@ Two backends carve the same :class:`Grid` from per-camera silhouettes:
     Speed comes from tables built once per calibration and a conservative coarse-to-fine test
     that is *exactly* the brute-force centre hull:
 
-    * every voxel centre is projected once per camera (:func:`voxel_pixels`); voxels are stored
+    * every voxel centre is projected once per camera (``Camera.project_xyz``, the one
+      projection, element-wise so that the chunked tables equal a one-shot projection bit for
+      bit; :func:`voxel_pixels` is the same pixel rule for a point list); voxels are stored
       in block order (cells of 4^3 voxels inside blocks of 4^3 cells), each keeps its pixel as a
       compact uint16 offset from its cell's pixel rectangle (int32 if some cell spans more
       image rows than that can hold);
@@ -45,7 +47,9 @@ Two backends carve the same :class:`Grid` from per-camera silhouettes:
     type check and carves everything away), so masks are converted; and distorted cameras get
     their masks undistorted to the ideal pinhole first. Voxels projecting outside an image are
     kept (``keep_voxels_outside_image=True``), matching the "no vote" decision above. It has no
-    tolerance.
+    tolerance: ``carve_silhouette`` removes a voxel as soon as one view rejects it and keeps no
+    count of the views that did, so ``tolerance > 0`` is refused with a ValueError rather than
+    ignored. Open3D projects with the full K, skew included, as ``Camera.project`` does.
 """
 
 from __future__ import annotations
@@ -68,7 +72,6 @@ __all__ = [
     "open3d_camera",
     "open3d_masks",
     "open3d_occupancy",
-    "project_points",
     "surface_voxels",
     "to_open3d",
     "visual_hull",
@@ -156,48 +159,6 @@ class Grid:
 # ---------------------------------------------------------------------------------------------
 
 
-def _project_xyz(
-    cam: Camera, X: np.ndarray, Y: np.ndarray, Z: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    # Element-wise only (no BLAS): each point's result is then bitwise independent of the
-    # batch it is projected in, which the tables and the brute-force reference rely on.
-    R, t = cam.R, cam.t
-    xc = R[0, 0] * X + R[0, 1] * Y + R[0, 2] * Z + t[0]
-    yc = R[1, 0] * X + R[1, 1] * Y + R[1, 2] * Z + t[1]
-    zc = R[2, 0] * X + R[2, 1] * Y + R[2, 2] * Z + t[2]
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        iz = np.where(zc != 0, 1.0 / zc, 1.0)  # OpenCV's guard
-        xn = xc * iz
-        yn = yc * iz
-        k1, k2, p1, p2, k3 = cam.dist
-        if k1 or k2 or p1 or p2 or k3:
-            r2 = xn * xn + yn * yn
-            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            xy2 = 2.0 * xn * yn
-            xd = xn * radial + p1 * xy2 + p2 * (r2 + 2.0 * xn * xn)
-            yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + p2 * xy2
-            xn, yn = xd, yd
-        # cv2.projectPoints (hence Camera.project) ignores the skew K[0, 1]; so does this.
-        u = cam.K[0, 0] * xn + cam.K[0, 2]
-        v = cam.K[1, 1] * yn + cam.K[1, 2]
-    return u, v, zc
-
-
-def project_points(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project world points to pixels with the OpenCV model, in plain element-wise numpy.
-
-    Same result as ``Camera.project`` (``cv2.projectPoints``, k1 k2 p1 p2 k3) to ~1e-9 px, but
-    batch-invariant bit for bit, so tables built in chunks equal a one-shot projection.
-
-    Returns
-    -------
-    uv : (N, 2) pixels; depth : (N,) camera z (<= 0: behind the camera, uv meaningless).
-    """
-    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    u, v, z = _project_xyz(camera, P[:, 0], P[:, 1], P[:, 2])
-    return np.column_stack([u, v]), z
-
-
 def voxel_pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pixel each point is tested at: ``(px, py, visible)``.
 
@@ -205,7 +166,7 @@ def voxel_pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.nda
     behind the camera or outside the image (px, py then meaningless). This is the pixel rule of
     the centre-projection hull.
     """
-    uv, z = project_points(camera, points)
+    uv, z = camera.project(points)
     with np.errstate(invalid="ignore"):
         fx = np.floor(uv[:, 0] + 0.5)
         fy = np.floor(uv[:, 1] + 0.5)
@@ -217,7 +178,7 @@ def voxel_pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def _padded_pixels(cam: Camera, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:
     """Pixel of each point in the mask padded by one pixel; unseen points land on the border."""
-    u, v, z = _project_xyz(cam, X, Y, Z)
+    u, v, z = cam.project_xyz(X, Y, Z)
     with np.errstate(invalid="ignore"):
         fx = np.floor(u + 0.5)
         fy = np.floor(v + 0.5)
@@ -581,9 +542,7 @@ def visual_hull(
             carver = Carver(cameras, grid)
         return carver.carve(masks, tolerance)
     if backend == "open3d":
-        if tolerance:
-            raise ValueError("visual_hull: the open3d backend has no tolerance (use 'fast')")
-        return carve_open3d(masks, cameras, grid)
+        return carve_open3d(masks, cameras, grid, tolerance)
     raise ValueError(f"visual_hull: unknown backend {backend!r} (fast | open3d)")
 
 
@@ -625,13 +584,20 @@ def open3d_masks(masks, cameras: Sequence[Camera]) -> list:
     return out
 
 
-def carve_open3d(masks, cameras: Sequence[Camera], grid: Grid) -> np.ndarray:
+def carve_open3d(masks, cameras: Sequence[Camera], grid: Grid, tolerance: int = 0) -> np.ndarray:
     """Open3D's carver (``VoxelGrid.create_dense`` + ``carve_silhouette`` per view).
 
     See the module docstring for what this hull is (any-corner rule, no distortion, no depth
-    test, voxels outside an image kept). Returns bool (nx, ny, nz).
+    test, voxels outside an image kept). ``tolerance`` must be 0: Open3D cannot tolerate a
+    view (ValueError otherwise). Returns bool (nx, ny, nz).
     """
     import open3d as o3d
+
+    if tolerance != 0:
+        raise ValueError(
+            f"carve_open3d: the open3d backend has no tolerance (got {tolerance}); "
+            "use the 'fast' backend for tolerance > 0"
+        )
 
     cameras = list(cameras)
     images = open3d_masks(masks, cameras)

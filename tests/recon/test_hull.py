@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
@@ -25,7 +27,6 @@ from hulltrack.recon.hull import (
     carve_open3d,
     open3d_camera,
     open3d_masks,
-    project_points,
     surface_voxels,
     to_open3d,
     visual_hull,
@@ -142,6 +143,20 @@ GRID = Grid.around((-0.5, -0.5, 0.4), (0.5, 0.5, 1.4), 0.02)  # 50^3, not a mult
 CAMS = ring_rig(8, size=SIZE)
 
 
+def skewed(cams, share: float = 0.1) -> list[Camera]:
+    """The cameras with a skew K[0, 1] = share * fx (a shear of up to ~8 px over the subject
+    at 256x192: far more than any projection that dropped it could hide)."""
+    out = []
+    for c in cams:
+        K = c.K.copy()
+        K[0, 1] = share * K[0, 0]
+        out.append(Camera(c.name, K, c.dist, c.R, c.t, *c.size))
+    return out
+
+
+SKEWED = skewed(CAMS)
+
+
 _SAMPLES: dict = {}
 
 
@@ -207,7 +222,7 @@ def open3d_rule(masks, cams, grid) -> np.ndarray:
     for cam, m in zip(cams, masks):
         f = m.astype(np.float32)
         W, H = cam.width, cam.height
-        P = cam.K @ np.column_stack([cam.R, cam.t])
+        P = cam.projection_matrix()
         uvw = [P[i, 0] * X + P[i, 1] * Y + P[i, 2] * Z + P[i, 3] for i in range(3)]
         u, v = uvw[0] / uvw[2], uvw[1] / uvw[2]
         within = (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
@@ -246,20 +261,6 @@ def test_grid_around_and_centers():
         Grid.around((0, 0, 0), (0, 1, 1), 0.1)
 
 
-@pytest.mark.parametrize("dist", [(0.0,) * 5, (-0.15, 0.04, 0.002, -0.001, 0.003)])
-def test_project_points_matches_opencv(dist):
-    cams = [Camera(c.name, c.K, dist, c.R, c.t, *c.size) for c in CAMS[:3]]
-    X = np.ascontiguousarray(GRID.centers()[::7])  # Camera.project needs C-contiguous input
-    for cam in cams:
-        uv, depth = project_points(cam, X)
-        uv_cv, depth_cv = cam.project(X)
-        np.testing.assert_allclose(uv, uv_cv, rtol=0, atol=1e-7)
-        np.testing.assert_allclose(depth, depth_cv, rtol=1e-12)
-        # batch invariance, bit for bit (the tables rely on it)
-        perm = np.random.default_rng(0).permutation(len(X))
-        np.testing.assert_array_equal(project_points(cam, X[perm])[0], uv[perm])
-
-
 def test_whole_test_grid_is_seen_by_every_camera():
     for cam in CAMS:
         assert voxel_pixels(cam, GRID.centers())[2].all()
@@ -277,24 +278,60 @@ def test_fast_equals_brute_force(carver, name):
         np.testing.assert_array_equal(carver.carve(masks, k), brute_force(masks, CAMS, GRID, k))
 
 
+def test_skewed_cameras_every_user_of_the_projection_agrees():
+    """A skew K[0, 1] != 0: Camera.project (which made the silhouettes), K [R | t], the
+    Carver's tables, voxel_pixels (the brute force) and Open3D's own projection (full K, in
+    C++) all agree, and the skew is large enough to matter."""
+    shape = SHAPES["cylinders"]
+    masks = [silhouette(shape, c) for c in SKEWED]
+    X = GRID.centers()[::11]
+    for cam in SKEWED:
+        h = np.column_stack([X, np.ones(len(X))]) @ cam.projection_matrix().T
+        np.testing.assert_allclose(cam.project(X)[0], h[:, :2] / h[:, 2:], atol=1e-8)
+    fast = Carver(SKEWED, GRID).carve(masks)
+    np.testing.assert_array_equal(fast, brute_force(masks, SKEWED, GRID))
+    true = truth("cylinders")
+    assert not np.any(true & ~fast)
+    o3d_occ = carve_open3d(masks, SKEWED, GRID)
+    assert not np.any(fast & ~o3d_occ)
+    rule = open3d_rule(masks, SKEWED, GRID)
+    assert np.count_nonzero(rule != o3d_occ) <= 1e-4 * rule.size
+    # a projection that dropped the skew would carve part of the true shape away
+    unskewed = Carver(CAMS, GRID).carve(masks)
+    assert np.count_nonzero(true & ~unskewed) > 0.05 * true.sum()
+
+
 def _blobs(cam: Camera, rng) -> np.ndarray:
     noise = ndimage.gaussian_filter(rng.normal(size=(cam.height, cam.width)), 6)
     return noise > 0.01
 
 
-def test_fast_equals_brute_force_random_masks_distortion_sizes_and_block_sizes():
-    rng = np.random.default_rng(5)
+def _distorted_rig_with_a_small_camera() -> list[Camera]:
     cams = [Camera(c.name, c.K, (-0.2, 0.05, 0.001, 0.002, 0.0), c.R, c.t, *c.size) for c in CAMS]
     # one camera with a smaller image, cropped 30 px left and 20 px top
     c3 = cams[3]
     K3 = c3.K - [[0, 0, 30], [0, 0, 20], [0, 0, 0]]
     cams[3] = Camera(c3.name, K3, c3.dist, c3.R, c3.t, 196, 152)
+    return cams
+
+
+RANDOM_GRID = Grid.around((-0.7, -0.6, 0.2), (0.6, 0.7, 1.5), 0.031)
+
+
+@settings(max_examples=8, deadline=None)
+@example(seed=5, cell=4, block=4, k=0, skew=0.0)
+@example(seed=5, cell=2, block=3, k=1, skew=0.0)
+@example(seed=5, cell=1, block=1, k=3, skew=0.0)
+@example(seed=5, cell=5, block=2, k=0, skew=0.1)
+@given(seed=st.integers(0, 2**16), cell=st.integers(1, 5), block=st.integers(1, 4),
+       k=st.integers(0, 3), skew=st.sampled_from([0.0, 0.1]))
+def test_fast_equals_brute_force_random_masks_distortion_sizes_and_block_sizes(seed, cell, block,
+                                                                              k, skew):
+    cams = skewed(_distorted_rig_with_a_small_camera(), skew)
+    rng = np.random.default_rng(seed)
     masks = [_blobs(c, rng) for c in cams]
-    grid = Grid.around((-0.7, -0.6, 0.2), (0.6, 0.7, 1.5), 0.031)
-    for cell, block in [(4, 4), (2, 3), (1, 1), (5, 2)]:
-        cv = Carver(cams, grid, cell=cell, block=block, workers=1)
-        for k in (0, 1, 3):
-            np.testing.assert_array_equal(cv.carve(masks, k), brute_force(masks, cams, grid, k))
+    cv = Carver(cams, RANDOM_GRID, cell=cell, block=block, workers=1)
+    np.testing.assert_array_equal(cv.carve(masks, k), brute_force(masks, cams, RANDOM_GRID, k))
 
 
 def test_fast_equals_brute_force_with_wide_cells():
@@ -446,8 +483,17 @@ def test_open3d_uint8_trap_is_handled(carver):
     b = carve_open3d(masks, CAMS, GRID)
     assert a.sum() > 1000
     np.testing.assert_array_equal(a, b)
+
+
+def test_open3d_refuses_a_tolerance():
+    # carve_silhouette keeps no count of rejecting views: a tolerance is refused, not ignored
+    masks = masks_of("sphere")
+    with pytest.raises(ValueError, match=r"open3d backend has no tolerance \(got 1\).*'fast'"):
+        carve_open3d(masks, CAMS, GRID, tolerance=1)
     with pytest.raises(ValueError, match="no tolerance"):
-        visual_hull(masks, CAMS, GRID, backend="open3d", tolerance=1)
+        visual_hull(masks, CAMS, GRID, backend="open3d", tolerance=2)
+    np.testing.assert_array_equal(visual_hull(masks, CAMS, GRID, backend="open3d", tolerance=0),
+                                  carve_open3d(masks, CAMS, GRID))
 
 
 def test_open3d_masks_are_undistorted_for_distorted_cameras():

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from hulltrack.motion.procedural import BodyParams, body_skeleton, procedural_motion
 from hulltrack.motion.skeleton import JOINT_INDEX, Motion, Skeleton, forward_kinematics, heading
-from hulltrack.recon.camera import ring_rig
+from hulltrack.recon.camera import Camera, ring_rig
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.studio import (
     BodyModel,
@@ -38,6 +38,26 @@ def small_rig():
 @pytest.fixture(scope="module")
 def renderer(small_rig):
     return StudioRenderer(small_rig, seed=0)
+
+
+def _skewed(cams, share=0.1):
+    """The rig with a skew K[0, 1] = share * fx (a shear of several pixels over the body)."""
+    out = []
+    for c in cams:
+        K = c.K.copy()
+        K[0, 1] = share * K[0, 0]
+        out.append(Camera(c.name, K, c.dist, c.R, c.t, *c.size))
+    return out
+
+
+@pytest.fixture(scope="module", params=["plain", "skewed"])
+def rig(request, small_rig, renderer):
+    """(cameras, renderer): the small rig, and the same rig with a skew, whose culling
+    (Camera.project) and pixel rays must agree with Camera.pixel_rays as well."""
+    if request.param == "plain":
+        return small_rig, renderer
+    cams = _skewed(small_rig)
+    return cams, StudioRenderer(cams, seed=0)
 
 
 def _segment_distance(p, a, b):
@@ -92,7 +112,8 @@ def test_body_is_sized_from_the_skeleton(walk):
 
 
 # ------------------------------------------------------------------------------ rendering
-def test_silhouette_is_the_projection_of_the_body(walk, renderer, small_rig):
+def test_silhouette_is_the_projection_of_the_body(walk, rig):
+    small_rig, renderer = rig
     for f in (0, 13):
         fr = renderer.render(BodyModel(walk.skeleton), walk.poses[f], walk.root[f], f)
         pos = forward_kinematics(walk.skeleton, walk.poses[f], walk.root[f])
@@ -105,8 +126,9 @@ def test_silhouette_is_the_projection_of_the_body(walk, renderer, small_rig):
             assert fr.images[cam.name].shape == (cam.height, cam.width, 3)
 
 
-def test_silhouette_equals_brute_force_ray_cast(walk, renderer, small_rig):
+def test_silhouette_equals_brute_force_ray_cast(walk, rig):
     """The culled rendering (convex hulls of the parts) misses no pixel of a full ray cast."""
+    small_rig, renderer = rig
     body = BodyModel(walk.skeleton)
     f = 7
     fr = renderer.render(body, walk.poses[f], walk.root[f], f)

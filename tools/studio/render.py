@@ -120,19 +120,6 @@ def _pixel_dirs(cam: Camera, flat: np.ndarray) -> np.ndarray:
     return d
 
 
-def _project(cam: Camera, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``cam.project`` with a plain matrix path for distortion-free cameras (the hot path)."""
-    if np.any(cam.dist != 0):
-        return cam.project(pts)
-    # einsum, not matmul: tiny BLAS calls thrash when the cores are shared
-    x = np.einsum("ij,kj->ik", pts, cam.R) + cam.t
-    z = x[:, 2]
-    uvw = np.einsum("ij,kj->ik", x, cam.K)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = uvw[:, :2] / z[:, None]
-    return uv, z
-
-
 class StudioRenderer:
     """Renders a posed body in the studio from every camera of a rig.
 
@@ -453,7 +440,7 @@ class StudioRenderer:
         Returns (flat pixel indices, (x0, y0, x1, y1) bounding rectangle) or None.
         """
         cam = view.camera
-        uv, depth = _project(cam, verts)
+        uv, depth = cam.project(verts)
         w, h = cam.width, cam.height
         if np.any(depth <= 0.05):  # body at or behind the camera: test every pixel
             return np.arange(w * h), (0, 0, w, h)
@@ -583,7 +570,7 @@ class StudioRenderer:
         ny, nx = factor.shape
         corners = np.array([[lo[0], lo[1], 0], [lo[0] + nx * res, lo[1], 0],
                             [lo[0], lo[1] + ny * res, 0], [lo[0] + nx * res, lo[1] + ny * res, 0]])
-        uv, depth = _project(cam, corners)
+        uv, depth = cam.project(corners)
         if np.any(depth <= 0):
             x0, y0, x1, y1 = 0, 0, cam.width, cam.height
         else:
