@@ -12,6 +12,10 @@ are compared with it:
 (b) the naive linear blend of the two end descriptors, (1 - s) f_a + s f_b with s = k / (K-1)
     the fraction of the path's equal-length steps.
 
+The path rows are placed in the end frames' world as the pipeline places them, by the one
+implementation in ``hulltrack.motion.paths`` (``world_path_poses`` / ``world_path_joints``:
+heading and root interpolated by the path's slerp parameter u).
+
 Error (decision): the squared distance the tracker uses (Eq. 1), ||N(f_est) - N(f_true)||^2,
 with N the FeatureNormalizer (defaults) fitted on the true descriptors of every 3rd frame of
 the clips (as the model bank fits it), averaged over all synthesized frames (the end rows are
@@ -45,8 +49,8 @@ import numpy as np
 from hulltrack.descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer
 from hulltrack.descriptors.path_features import path_volume_descriptors
 from hulltrack.descriptors.volume import volume_descriptor
-from hulltrack.motion.paths import transition_paths
-from hulltrack.motion.skeleton import Motion, forward_kinematics, heading, remove_heading
+from hulltrack.motion.paths import transition_paths, world_path_joints, world_path_poses
+from hulltrack.motion.skeleton import BONES, Motion
 from hulltrack.recon.camera import ring_rig
 from hulltrack.recon.hull import Carver, Grid, surface_voxels, voxel_points
 from hulltrack.tools.studio.body import BodyModel
@@ -72,19 +76,6 @@ def treadmill(m: Motion, label: str) -> Motion:
     root = m.root.copy()
     root[:, :2] = 0.0
     return Motion(m.skeleton, m.poses, root, m.fps, m.name, [label] * len(m))
-
-
-def path_world(motion_a: Motion, motion_b: Motion, path) -> tuple[np.ndarray, np.ndarray]:
-    """(K, 51) posed rows with heading and (K, 3) roots of a path, in the end frames' world:
-    heading unwrapped and interpolated, root linearly (as tools/pipeline.world_path_joints)."""
-    k = len(path.poses)
-    s = np.linspace(0.0, 1.0, k)
-    ya, yb = heading(motion_a.poses[path.i]), heading(motion_b.poses[path.j])
-    yb = ya + np.angle(np.exp(1j * (yb - ya)))
-    yaw = (1 - s) * ya + s * yb
-    root = (1 - s)[:, None] * motion_a.root[path.i] + s[:, None] * motion_b.root[path.j]
-    posed = remove_heading(path.poses, yaw=-yaw)
-    return posed, root
 
 
 class Studio:
@@ -151,8 +142,8 @@ def main() -> None:
     n_synth = []
     for jog, p in paths:
         ma, mb = (walk, jog) if p.source == "walk" else (jog, walk)
-        posed, root = path_world(ma, mb, p)
-        joints = forward_kinematics(walk.skeleton, posed, root)
+        posed, root = world_path_poses(ma, p.i, mb, p.j, p.poses, p.u)
+        joints = world_path_joints(ma, p.i, mb, p.j, p.poses, p.u)
         hulls = [studio.hull(posed[k], root[k]) for k in range(len(posed))]
         true = np.array([volume_descriptor(s, b) for s, b in hulls])
         (sa, ba), (sb, bb) = hulls[0], hulls[-1]
@@ -162,10 +153,11 @@ def main() -> None:
             if kw.get("mode") == "surface":
                 est[name] = path_volume_descriptors(sa, joints[0], sb, joints[-1], joints,
                                                     studio.grid.voxel, studio.grid.origin,
-                                                    body_a=ba, body_b=bb, **kw)
+                                                    body_a=ba, body_b=bb, bones=BONES, **kw)
             else:
                 est[name] = path_volume_descriptors(ba, joints[0], bb, joints[-1], joints,
-                                                    studio.grid.voxel, studio.grid.origin, **kw)
+                                                    studio.grid.voxel, studio.grid.origin,
+                                                    bones=BONES, **kw)
         s = np.linspace(0, 1, K)[:, None]
         est["linear"] = (1 - s) * true[0] + s * true[-1]
         inner = slice(1, K - 1)

@@ -18,6 +18,10 @@ Decisions
   chosen camera), and ``joints_path`` (K, 17, D) is in that same frame (the caller interpolates
   the root and projects with ``Camera.project``). A path row equal to an end frame's joints
   reproduces that end frame exactly (as a set of points), whatever the options below.
+- Skeleton: this module works on arrays and knows no skeleton. The bone pairs ``bones``
+  ((parent, child) joint indices, a sequence of pairs or a (B, 2) array) are a required
+  argument of every function that rides points on the skeleton; the pipeline passes
+  ``hulltrack.motion.skeleton.BONES``.
 - Riding (Eq. 4-5). ``ride="joint"`` is the paper verbatim: a point translates with its nearest
   joint. ``ride="bone"`` (the 3D default, an extension) moves a point rigidly with its nearest
   bone *segment*: the parent joint's translation plus the bone's swing rotation (the minimal
@@ -66,7 +70,6 @@ from scipy.spatial import cKDTree
 
 from hulltrack.descriptors.shape_context import N_POINTS, shape_contexts
 from hulltrack.descriptors.volume import volume_descriptor
-from hulltrack.motion.skeleton import BONES
 
 # defaults (see the module docstring and bench/interpolate.py for the measurements)
 MATCH_3D, RIDE_3D, RIDE_2D = "ride", "bone", "joint"
@@ -87,6 +90,17 @@ def _check(pts: np.ndarray, joints: np.ndarray, dim: int, what: str) -> tuple[np
     return p, j
 
 
+def bone_pairs(bones: Sequence[tuple[int, int]] | np.ndarray, n_joints: int) -> np.ndarray:
+    """(B, 2) intp (parent, child) joint indices, checked against ``n_joints`` joints."""
+    b = np.asarray(bones)
+    if b.ndim != 2 or b.shape[1] != 2 or len(b) == 0 or not np.issubdtype(b.dtype, np.integer):
+        raise ValueError(f"interpolate: bones must be a non-empty (B, 2) array of joint index "
+                         f"pairs, got shape {b.shape} of {b.dtype}")
+    if b.min() < 0 or b.max() >= n_joints:
+        raise ValueError(f"interpolate: bones index joints beyond the {n_joints} given")
+    return b.astype(np.intp)
+
+
 def _snap(x: np.ndarray) -> np.ndarray:
     """Coordinates rounded to 1 nm: the discrete choices (nearest joint, bone, neighbour) made
     on them break the ties of lattice points the same way for a translated copy."""
@@ -100,11 +114,13 @@ def nearest_joint(pts: np.ndarray, joints: np.ndarray) -> np.ndarray:
 
 
 def nearest_bone(pts: np.ndarray, joints: np.ndarray,
-                 bones: Sequence[tuple[int, int]] = BONES) -> np.ndarray:
-    """(N,) index into ``bones`` of the bone segment nearest to each point."""
+                 bones: Sequence[tuple[int, int]] | np.ndarray) -> np.ndarray:
+    """(N,) index into ``bones`` ((parent, child) pairs) of the bone segment nearest to each
+    point."""
+    b = bone_pairs(bones, len(joints))
     ref = joints[0]
-    P = _snap(joints[[b[0] for b in bones]] - ref)
-    C = _snap(joints[[b[1] for b in bones]] - ref)
+    P = _snap(joints[b[:, 0]] - ref)
+    C = _snap(joints[b[:, 1]] - ref)
     d = C - P
     ll = np.maximum((d * d).sum(-1), 1e-18)
     rel = _snap(pts - ref)[:, None, :] - P[None]
@@ -165,16 +181,14 @@ class _Rider:
     """
 
     def __init__(self, pts: np.ndarray, joints_q: np.ndarray, ride: str,
-                 bones: Sequence[tuple[int, int]]):
+                 bones: Sequence[tuple[int, int]] | np.ndarray):
         self.pts, self.joints_q, self.ride = pts, joints_q, ride
         if ride == "joint":
             self.k = nearest_joint(pts, joints_q)
         elif ride == "bone":
-            if max(max(b) for b in bones) >= len(joints_q):
-                raise ValueError(f"interpolate: bones index joints beyond the {len(joints_q)} given")
-            self.parent = np.array([b[0] for b in bones])
-            self.child = np.array([b[1] for b in bones])
-            self.bone = nearest_bone(pts, joints_q, bones)
+            b = bone_pairs(bones, len(joints_q))
+            self.parent, self.child = b[:, 0], b[:, 1]
+            self.bone = nearest_bone(pts, joints_q, b)
             self.rel = pts - joints_q[self.parent[self.bone]]
         else:
             raise ValueError(f"interpolate: unknown ride {ride!r} (joint, bone)")
@@ -265,6 +279,7 @@ def _interpolate(pts_a, joints_a, pts_b, joints_b, joints_path, dim, match, ride
     if not np.all(np.isfinite(path)):
         bad = np.unique(np.nonzero(~np.isfinite(path))[0])
         raise ValueError(f"interpolate: non-finite joints in path rows {bad.tolist()}")
+    bones = bone_pairs(bones, len(ja_pos))
     rider_a = _Rider(pa, ja_pos, ride, bones)
     rider_b = _Rider(pb, jb_pos, ride, bones)
     ia, ib = correspondences(pa, pb, match, ja_pos, jb_pos, rider_b)
@@ -293,7 +308,7 @@ def _interpolate(pts_a, joints_a, pts_b, joints_b, joints_path, dim, match, ride
 
 def interpolate_points(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.ndarray,
                        joints_b: np.ndarray, joints_path: np.ndarray, match: str = MATCH_3D,
-                       ride: str = RIDE_3D, bones: Sequence[tuple[int, int]] = BONES,
+                       ride: str = RIDE_3D, *, bones: Sequence[tuple[int, int]] | np.ndarray,
                        ) -> list[np.ndarray]:
     """Voxel-level interpolation along a path (Sec. 5.2, Eq. 3-5), in 3D.
 
@@ -304,7 +319,8 @@ def interpolate_points(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.ndarra
     joints_path : (K, 17, 3) world joint positions of the path frames (same world frame).
     match : correspondence rule (``correspondences``).
     ride : how a point follows the skeleton, ``"joint"`` (Eq. 5) or ``"bone"``.
-    bones : (parent, child) joint pairs for ``ride="bone"``.
+    bones : (parent, child) joint index pairs of the skeleton (required; ``ride="bone"``
+        rides on them, ``ride="joint"`` ignores them).
 
     Returns
     -------
@@ -316,12 +332,13 @@ def interpolate_points(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.ndarra
 
 def interpolate_points_2d(edge_a: np.ndarray, joints2d_a: np.ndarray, edge_b: np.ndarray,
                           joints2d_b: np.ndarray, joints2d_path: np.ndarray,
-                          match: str = "assignment", ride: str = RIDE_2D,
-                          bones: Sequence[tuple[int, int]] = BONES) -> list[np.ndarray]:
+                          match: str = "assignment", ride: str = RIDE_2D, *,
+                          bones: Sequence[tuple[int, int]] | np.ndarray) -> list[np.ndarray]:
     """Edge-point interpolation along a path in one camera's image (Sec. 5.2, Eq. 3-5).
 
     The same equations as ``interpolate_points`` with pixels: edge points (N, 2), joints
-    projected into the image (17, 2) and (K, 17, 2). One-to-one matching by default.
+    projected into the image (17, 2) and (K, 17, 2), the skeleton's ``bones``. One-to-one
+    matching by default.
     """
     return _interpolate(edge_a, joints2d_a, edge_b, joints2d_b, joints2d_path, 2, match, ride,
                         bones)
@@ -406,7 +423,9 @@ def path_volume_descriptors(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.n
                             fill: str = "bridge", iterations: int = 1, match: str = MATCH_3D,
                             ride: str = RIDE_3D, body_a: np.ndarray | None = None,
                             body_b: np.ndarray | None = None,
-                            surfaces_out: list | None = None, **descriptor_kwargs) -> np.ndarray:
+                            surfaces_out: list | None = None, *,
+                            bones: Sequence[tuple[int, int]] | np.ndarray,
+                            **descriptor_kwargs) -> np.ndarray:
     """(K, 1152) volume descriptors of the path frames by voxel-level interpolation (Sec. 5.2).
 
     Parameters
@@ -419,6 +438,7 @@ def path_volume_descriptors(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.n
     fill, iterations : crack filling of the re-voxelized solid (``solid_surface``;
         ``mode="body"``).
     match, ride : correspondence and riding rules (``interpolate_points``).
+    bones : (parent, child) joint index pairs of the skeleton (required; ``interpolate_points``).
     body_a, body_b : in ``mode="surface"``, the end frames' body voxels, interpolated too for
         the centre line (else the interpolated surface stands in).
     surfaces_out : list, optional
@@ -429,16 +449,19 @@ def path_volume_descriptors(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.n
     o = lattice_origin(pts_a, voxel) if origin is None else origin
     if mode == "body":
         rows = []
-        for q in interpolate_points(pts_a, joints_a, pts_b, joints_b, joints_path, match, ride):
+        for q in interpolate_points(pts_a, joints_a, pts_b, joints_b, joints_path, match, ride,
+                                    bones=bones):
             surf, body = solid_surface(q, voxel, o, fill, iterations)
             rows.append(volume_descriptor(surf, body, **descriptor_kwargs))
             if surfaces_out is not None:
                 surfaces_out.append(surf)
         return np.vstack(rows)
     if mode == "surface":
-        surfs = interpolate_points(pts_a, joints_a, pts_b, joints_b, joints_path, match, ride)
+        surfs = interpolate_points(pts_a, joints_a, pts_b, joints_b, joints_path, match, ride,
+                                   bones=bones)
         if body_a is not None and body_b is not None:
-            bodies = interpolate_points(body_a, joints_a, body_b, joints_b, joints_path, match, ride)
+            bodies = interpolate_points(body_a, joints_a, body_b, joints_b, joints_path, match,
+                                        ride, bones=bones)
         else:
             bodies = surfs
         return np.vstack([volume_descriptor(revoxelize(s, voxel, o), revoxelize(b, voxel, o),
@@ -449,16 +472,18 @@ def path_volume_descriptors(pts_a: np.ndarray, joints_a: np.ndarray, pts_b: np.n
 def path_shape_context_features(edge_a: np.ndarray, joints2d_a: np.ndarray, edge_b: np.ndarray,
                                 joints2d_b: np.ndarray, joints2d_path: np.ndarray, codebook,
                                 n: int = N_POINTS, match: str = "assignment",
-                                ride: str = RIDE_2D) -> np.ndarray:
+                                ride: str = RIDE_2D, *,
+                                bones: Sequence[tuple[int, int]] | np.ndarray) -> np.ndarray:
     """(K, k) bag-of-features of the path frames by edge-point interpolation (Sec. 5.2).
 
     The interpolated edge points of each frame (``interpolate_points_2d``; with equal-size
     contours and one-to-one matching exactly n of them) give the frame's shape contexts, voted
     on ``codebook``. With more than n pairs, n of them evenly spaced along the order of a's
-    points are kept, so that the contexts count like those of a real frame.
+    points are kept, so that the contexts count like those of a real frame. ``bones``: the
+    skeleton's (parent, child) joint index pairs (required; ``interpolate_points``).
     """
     frames = interpolate_points_2d(edge_a, joints2d_a, edge_b, joints2d_b, joints2d_path, match,
-                                   ride)
+                                   ride, bones=bones)
     rows = []
     for q in frames:
         if len(q) > n:

@@ -1,13 +1,24 @@
-"""Features along a transition path (Sec. 5.2, Eq. 3-5): end frames, translations, 0/0."""
+"""Features along a transition path (Sec. 5.2, Eq. 3-5): end frames, translations, 0/0.
+
+descriptors knows no skeleton: the tests pass the bone pairs (``BONES`` of the canonical
+skeleton, built here with hulltrack.motion) as the pipeline does.
+"""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial import cKDTree
 
 from hulltrack.descriptors.codebook import Codebook
 from hulltrack.descriptors.path_features import (
+    _Rider,
     correspondences,
     interpolate_points,
     interpolate_points_2d,
@@ -75,7 +86,8 @@ def linear_path(ja, jb, k):
                                         ("nn", "bone"), ("ride", "joint")])
 def test_end_frames_are_reproduced_exactly(ends, match, ride):
     pa, ja, pb, jb = ends
-    out = interpolate_points(pa, ja, pb, jb, linear_path(ja, jb, 5), match=match, ride=ride)
+    out = interpolate_points(pa, ja, pb, jb, linear_path(ja, jb, 5), match=match, ride=ride,
+                             bones=BONES)
     assert len(out) == 5
     np.testing.assert_array_equal(np.unique(out[0], axis=0), np.unique(pa, axis=0))
     np.testing.assert_array_equal(np.unique(out[-1], axis=0), np.unique(pb, axis=0))
@@ -92,7 +104,7 @@ def test_end_frames_exact_when_most_joints_do_not_move(ride):
     ja = forward_kinematics(SKEL, base, [0, 0, 1.0])
     jb = forward_kinematics(SKEL, arm, [0, 0, 1.0])
     pa, pb = body(ja), body(jb)
-    out = interpolate_points(pa, ja, pb, jb, linear_path(ja, jb, 4), ride=ride)
+    out = interpolate_points(pa, ja, pb, jb, linear_path(ja, jb, 4), ride=ride, bones=BONES)
     np.testing.assert_array_equal(np.unique(out[0], axis=0), np.unique(pa, axis=0))
     np.testing.assert_array_equal(np.unique(out[-1], axis=0), np.unique(pb, axis=0))
 
@@ -102,19 +114,21 @@ def test_zero_over_zero_takes_half_and_half():
     j = forward_kinematics(SKEL, pose(rng), [0, 0, 1.0])
     pa = j[[0, 3, 10]] + 0.01
     pb = j[[0, 3, 10]] - 0.01
-    out = interpolate_points(pa, j, pb, j, np.stack([j, j]))
+    out = interpolate_points(pa, j, pb, j, np.stack([j, j]), bones=BONES)
     for o in out:
         np.testing.assert_allclose(as_set(o), as_set(j[[0, 3, 10]]), atol=1e-12)
 
 
-@pytest.mark.parametrize("match,ride", [("nn", "joint"), ("ride", "bone")])
-def test_translating_the_whole_scene_translates_the_result(ends, match, ride):
+@settings(max_examples=10, deadline=None)
+@given(t=arrays(np.float64, 3, elements=st.floats(-5.0, 5.0)),
+       rule=st.sampled_from([("nn", "joint"), ("ride", "bone")]))
+def test_translating_the_whole_scene_translates_the_result(ends, t, rule):
+    match, ride = rule
     pa, ja, pb, jb = ends
     path = linear_path(ja, jb, 4)
     path[1:3] += [[0.0, 0.05, 0.1]]
-    t = np.array([1.25, -3.5, 0.75])
-    out = interpolate_points(pa, ja, pb, jb, path, match, ride)
-    moved = interpolate_points(pa + t, ja + t, pb + t, jb + t, path + t, match, ride)
+    out = interpolate_points(pa, ja, pb, jb, path, match, ride, bones=BONES)
+    moved = interpolate_points(pa + t, ja + t, pb + t, jb + t, path + t, match, ride, bones=BONES)
     for o, m in zip(out, moved):
         np.testing.assert_allclose(m, o + t, atol=1e-9)
 
@@ -126,7 +140,7 @@ def test_body_translating_along_the_path(ends, match, ride):
     T = np.array([0.6, -0.35, 0.05])
     s = np.array([0.0, 0.2, 0.55, 1.0])
     path = ja + s[:, None, None] * T
-    out = interpolate_points(pa, ja, pa + T, ja + T, path, match, ride)
+    out = interpolate_points(pa, ja, pa + T, ja + T, path, match, ride, bones=BONES)
     for si, o in zip(s, out):
         d, idx = cKDTree(pa + si * T).query(o)
         assert d.max() < 1e-9
@@ -153,29 +167,31 @@ def test_bone_ride_carries_a_swinging_forearm_rigidly():
     pb = turned(np.radians(70))
     angles = np.radians([0, 20, 45, 70])
     out = interpolate_points(pa, ja, pb, jb, np.stack([joints(a) for a in angles]),
-                             match="ride", ride="bone")
+                             match="ride", ride="bone", bones=BONES)
     for a, o in zip(angles, out):
         d, idx = cKDTree(turned(a)).query(o)
         assert d.max() < 1e-9
         assert len(np.unique(idx)) == len(pa)
     # the paper's joint ride shears the same forearm (its points only translate)
     shear = interpolate_points(pa, ja, pb, jb, np.stack([joints(a) for a in angles]),
-                               match="nn", ride="joint")
+                               match="nn", ride="joint", bones=BONES)
     assert cKDTree(turned(angles[2])).query(shear[2])[0].max() > 0.01
 
 
-@pytest.mark.parametrize("ride", ["joint", "bone"])
-def test_2d_edge_points_end_frames_and_translation(ride):
-    rng = np.random.default_rng(4)
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**16), t=arrays(np.float64, 2, elements=st.floats(-500.0, 500.0)),
+       ride=st.sampled_from(["joint", "bone"]))
+def test_2d_edge_points_end_frames_and_translation(seed, t, ride):
+    rng = np.random.default_rng(seed)
     ja, jb = rng.uniform(0, 400, (17, 2)), rng.uniform(0, 400, (17, 2))
     ea, eb = rng.uniform(0, 400, (200, 2)), rng.uniform(0, 400, (200, 2))
     path = linear_path(ja, jb, 6)
-    out = interpolate_points_2d(ea, ja, eb, jb, path, ride=ride)
+    out = interpolate_points_2d(ea, ja, eb, jb, path, ride=ride, bones=BONES)
     assert all(o.shape == (200, 2) for o in out)      # one-to-one: exactly 200 points
     np.testing.assert_array_equal(as_set(out[0]), as_set(ea))
     np.testing.assert_array_equal(as_set(out[-1]), as_set(eb))
-    t = np.array([13.0, -7.5])
-    moved = interpolate_points_2d(ea + t, ja + t, eb + t, jb + t, path + t, ride=ride)
+    moved = interpolate_points_2d(ea + t, ja + t, eb + t, jb + t, path + t, ride=ride,
+                                  bones=BONES)
     for o, m in zip(out, moved):
         np.testing.assert_allclose(m, o + t, atol=1e-9)
 
@@ -185,7 +201,6 @@ def test_correspondences_cover_both_sets(ends):
     ia, ib = correspondences(pa, pb, "nn")
     assert set(ia) == set(range(len(pa))) and set(ib) == set(range(len(pb)))
     assert len(set(zip(ia, ib))) == len(ia)
-    from hulltrack.descriptors.path_features import _Rider
     ia, ib = correspondences(pa, pb, "ride", joints_a=ends[1],
                              rider_b=_Rider(pb, ends[3], "bone", BONES))
     assert set(ia) == set(range(len(pa))) and set(ib) == set(range(len(pb)))
@@ -226,7 +241,8 @@ def test_revoxelize_and_solid_surface():
 
 def test_path_volume_descriptors_at_the_ends_and_under_translation(ends):
     pa, ja, pb, jb = ends
-    F = path_volume_descriptors(pa, ja, pb, jb, linear_path(ja, jb, 4), VOX, fill="none")
+    F = path_volume_descriptors(pa, ja, pb, jb, linear_path(ja, jb, 4), VOX, fill="none",
+                                bones=BONES)
     assert F.shape == (4, 1152) and np.all(np.isfinite(F))
     sa, ba = solid_surface(pa, VOX, fill="none")
     sb, bb = solid_surface(pb, VOX, fill="none")
@@ -235,13 +251,13 @@ def test_path_volume_descriptors_at_the_ends_and_under_translation(ends):
     # a body only translating along the path keeps its descriptor in every frame
     T = np.array([0.5, 0.3, 0.0])
     path = ja + np.array([0.0, 0.3, 0.7, 1.0])[:, None, None] * T
-    G = path_volume_descriptors(pa, ja, pa + T, ja + T, path, VOX)
+    G = path_volume_descriptors(pa, ja, pa + T, ja + T, path, VOX, bones=BONES)
     np.testing.assert_allclose(G, np.broadcast_to(G[0], G.shape), atol=1e-9)
     H = path_volume_descriptors(sa, ja, sb, jb, linear_path(ja, jb, 3), VOX, mode="surface",
-                                body_a=ba, body_b=bb)
+                                body_a=ba, body_b=bb, bones=BONES)
     np.testing.assert_allclose(H[0], volume_descriptor(sa, ba), atol=1e-12)
     # the default fill leaves the end hulls (no one-voxel cracks) as they are
-    E = path_volume_descriptors(pa, ja, pb, jb, linear_path(ja, jb, 3), VOX)
+    E = path_volume_descriptors(pa, ja, pb, jb, linear_path(ja, jb, 3), VOX, bones=BONES)
     sa1, ba1 = solid_surface(pa, VOX)
     np.testing.assert_allclose(E[0], volume_descriptor(sa1, ba1), atol=1e-12)
 
@@ -260,7 +276,7 @@ def test_path_shape_context_features_at_the_ends():
     ja = rng.uniform(50, 250, (17, 2))
     jb = ja + [100.0, 0.0]
     cb = Codebook.fit(np.concatenate([shape_contexts(ea), shape_contexts(eb)]), k=10, seed=0)
-    F = path_shape_context_features(ea, ja, eb, jb, linear_path(ja, jb, 5), cb)
+    F = path_shape_context_features(ea, ja, eb, jb, linear_path(ja, jb, 5), cb, bones=BONES)
     assert F.shape == (5, 10) and np.all(F.sum(1) == 200)
     np.testing.assert_array_equal(F[0], cb.feature(shape_contexts(ea)))
     np.testing.assert_array_equal(F[-1], cb.feature(shape_contexts(eb)))
@@ -268,9 +284,37 @@ def test_path_shape_context_features_at_the_ends():
 
 def test_bad_input():
     j = np.zeros((17, 3))
+    p3 = np.ones((3, 3))
     with pytest.raises(ValueError, match="end frame a"):
-        interpolate_points(np.zeros((0, 3)), j, np.ones((3, 3)), j, np.zeros((2, 17, 3)))
+        interpolate_points(np.zeros((0, 3)), j, p3, j, np.zeros((2, 17, 3)), bones=BONES)
     with pytest.raises(ValueError, match="joints_path"):
-        interpolate_points(np.ones((3, 3)), j, np.ones((3, 3)), j, np.zeros((2, 16, 3)))
+        interpolate_points(p3, j, p3, j, np.zeros((2, 16, 3)), bones=BONES)
     with pytest.raises(ValueError, match="unknown match"):
-        interpolate_points(np.ones((3, 3)), j, np.ones((3, 3)), j, np.zeros((2, 17, 3)), "x")
+        interpolate_points(p3, j, p3, j, np.zeros((2, 17, 3)), "x", bones=BONES)
+    with pytest.raises(ValueError, match="bones index joints beyond the 17"):
+        interpolate_points(p3, j, p3, j, np.zeros((2, 17, 3)), bones=[(0, 1), (1, 17)])
+    with pytest.raises(ValueError, match=r"bones must be a non-empty \(B, 2\)"):
+        interpolate_points(p3, j, p3, j, np.zeros((2, 17, 3)), bones=[0, 1, 2])
+    with pytest.raises(TypeError, match="bones"):
+        interpolate_points(p3, j, p3, j, np.zeros((2, 17, 3)))  # no default skeleton
+
+
+def test_bones_as_array_or_pairs_give_the_same_result(ends):
+    pa, ja, pb, jb = ends
+    path = linear_path(ja, jb, 3)
+    a = interpolate_points(pa, ja, pb, jb, path, bones=BONES)
+    b = interpolate_points(pa, ja, pb, jb, path, bones=np.array(BONES, dtype=np.int32))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_descriptors_import_no_motion():
+    # descriptors sits below motion (issue 10): importing all of it loads no hulltrack.motion
+    code = ("import sys, hulltrack.descriptors.path_features, hulltrack.descriptors.volume, "
+            "hulltrack.descriptors.shape_context, hulltrack.descriptors.codebook, "
+            "hulltrack.descriptors.normalize; "
+            "print(*sorted(m for m in sys.modules if m.startswith('hulltrack.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = out.stdout.split()
+    assert "hulltrack.descriptors.path_features" in loaded
+    assert all(m.split(".")[1] in ("descriptors", "recon") for m in loaded), loaded

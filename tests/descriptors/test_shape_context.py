@@ -5,13 +5,18 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from hulltrack.descriptors.shape_context import (
     EmptySilhouetteWarning,
     contour_points,
-    radial_edges,
+    resample_closed,
     shape_contexts,
 )
+
+seeds = st.integers(0, 2**32 - 1)
 
 # a body-like silhouette outline (head, arms, legs), in units of a 100 px tall figure
 FIGURE = np.array([[45, 0], [55, 0], [57, 10], [53, 14], [75, 18], [80, 45], [74, 46],
@@ -24,11 +29,6 @@ def figure_mask(scale=2.0, offset=(30, 20), size=(480, 640)):
     pts = np.round(FIGURE * scale + offset).astype(np.int32)
     cv2.fillPoly(m, [pts], 1)
     return m.astype(bool)
-
-
-def test_radial_edges_are_belongie():
-    np.testing.assert_allclose(radial_edges(), [0.125, 0.2176376, 0.3789291, 0.6597540,
-                                                1.1486984, 2.0], rtol=1e-6)
 
 
 def test_square_contexts_by_hand():
@@ -76,6 +76,68 @@ def test_contour_points_rectangle():
     # evenly spaced by arc length: along a straight side consecutive points are 2(40+19)/120 apart
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
     assert np.median(step) == pytest.approx(2 * (40 + 19) / 120)
+
+
+def star_polygon(seed: int, m: int) -> np.ndarray:
+    """A simple (non-self-intersecting) closed polygon of m vertices: random radii at sorted
+    random angles around a random centre."""
+    rng = np.random.default_rng(seed)
+    ang = np.sort(rng.uniform(0, 2 * np.pi, m))
+    r = rng.uniform(1.0, 10.0, m)
+    return rng.uniform(-50, 50, 2) + np.column_stack([r * np.cos(ang), r * np.sin(ang)])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=seeds, m=st.integers(3, 40), n=st.integers(2, 300))
+def test_resample_closed_is_evenly_spaced_along_the_curve(seed, m, n):
+    curve = star_polygon(seed, m)
+    q = resample_closed(curve, n)
+    assert q.shape == (n, 2)
+    np.testing.assert_array_equal(q[0], curve[0])  # starts at the first vertex
+    # every point lies on the closed polyline, at arc length k * total / n
+    a, b = curve, np.roll(curve, -1, axis=0)
+    seg = np.linalg.norm(b - a, axis=1)
+    start = np.concatenate([[0.0], np.cumsum(seg)[:-1]])
+    d = b - a
+    tt = np.clip(((q[:, None] - a[None]) * d[None]).sum(-1) / (seg**2)[None], 0, 1)
+    off = np.linalg.norm(q[:, None] - (a[None] + tt[..., None] * d[None]), axis=-1)
+    on = off < 1e-9 * max(1.0, seg.sum())
+    assert on.any(axis=1).all()
+    arc = np.where(on, start[None] + tt * seg[None], np.inf)
+    want = np.arange(n) * seg.sum() / n
+    np.testing.assert_allclose(np.abs(arc - want[:, None]).min(axis=1), 0.0,
+                               atol=1e-9 * seg.sum())
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, t=arrays(np.float64, 2, elements=st.floats(-1e3, 1e3)))
+def test_resample_closed_commutes_with_translation(seed, t):
+    curve = star_polygon(seed, 12)
+    np.testing.assert_allclose(resample_closed(curve + t, 50), resample_closed(curve, 50) + t,
+                               atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, k=st.integers(-20, 20))
+def test_shape_contexts_exact_under_power_of_two_scaling(seed, k):
+    # radii are relative to the mean pairwise distance: scaling by 2^k (exact in floats)
+    # leaves every context unchanged, bit for bit
+    p = np.random.default_rng(seed).uniform(-100, 100, (60, 2))
+    sc = shape_contexts(p)
+    np.testing.assert_array_equal(shape_contexts(p * 2.0**k), sc)
+    assert np.all(sc.sum(axis=1) <= len(p) - 1)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=seeds, quarter=st.integers(1, 3))
+def test_rotation_by_90_degrees_shifts_the_orientation_bins_by_3(seed, quarter):
+    p = np.random.default_rng(seed).uniform(-100, 100, (60, 2))
+    q = p.copy()
+    for _ in range(quarter):
+        q = np.column_stack([-q[:, 1], q[:, 0]])  # +90 degrees, exact
+    a = shape_contexts(p).reshape(60, 5, 12)
+    b = shape_contexts(q).reshape(60, 5, 12)
+    np.testing.assert_array_equal(np.roll(a, 3 * quarter, axis=2), b)
 
 
 def test_translation_invariance_exact():

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy import ndimage
 
 from hulltrack.descriptors.volume import (
@@ -14,6 +17,7 @@ from hulltrack.descriptors.volume import (
 )
 
 VOX = 0.02
+seeds = st.integers(0, 2**32 - 1)
 
 
 def blob(rng, n=3000):
@@ -49,32 +53,49 @@ def test_layout_by_hand():
     assert np.count_nonzero(dist) == 2
 
 
-def test_exact_translation_invariance(rng):
-    surf, body = blob(rng)
-    f = volume_descriptor(surf, body)
-    for t in ([0.37, -1.234, 0.5], [1e3 / 7, 2.0 / 3, -0.1], [VOX * 13, VOX * -7, VOX * 101]):
-        g = volume_descriptor(surf + t, body + t)
-        np.testing.assert_array_equal(f, g)
+@settings(max_examples=25, deadline=None)
+@example(seed=0, steps=np.array([13, -7, 101]))
+@given(seed=seeds, steps=arrays(np.int64, 3, elements=st.integers(-500, 500)))
+def test_exact_invariance_to_whole_voxel_translations(seed, steps):
+    surf, body = blob(np.random.default_rng(seed))
+    t = VOX * steps
+    np.testing.assert_array_equal(volume_descriptor(surf + t, body + t),
+                                  volume_descriptor(surf, body))
 
 
-def test_rotation_shifts_azimuth_bins(rng):
+@settings(max_examples=25, deadline=None)
+@example(seed=0, t=np.array([0.37, -1.234, 0.5]))
+@example(seed=0, t=np.array([1e3 / 7, 2.0 / 3, -0.1]))
+@given(seed=seeds, t=arrays(np.float64, 3, elements=st.floats(-1000.0, 1000.0)))
+def test_exact_invariance_to_any_translation(seed, t):
+    # the 1 nm snap makes even sub-voxel translations exact (module docstring)
+    surf, body = blob(np.random.default_rng(seed))
+    np.testing.assert_array_equal(volume_descriptor(surf + t, body + t),
+                                  volume_descriptor(surf, body))
+
+
+@settings(max_examples=36, deadline=None)
+@example(seed=0, k=1)
+@example(seed=0, k=35)
+@given(seed=seeds, k=st.integers(0, 35))
+def test_rotation_by_k_times_10_degrees_shifts_the_azimuth_bins_by_k(seed, k):
     # point-symmetric set about the centre line (so the component-wise median stays on it),
     # azimuths at division centres: a rotation by k x 10 deg moves every point k divisions
+    rng = np.random.default_rng(seed)
     m = rng.integers(0, 36, 400)
     r = rng.uniform(0.05, 0.6, 400)
     z = rng.uniform(0.0, 2.0, 400)
     az = np.radians(5.0 + 10.0 * np.concatenate([m, m + 18]))
     r, z = np.concatenate([r, r]), np.concatenate([z, z])
-    centre = np.array([0.3, -0.7])
+    centre = rng.uniform(-2.0, 2.0, 2)
     z[0] = 0.0  # the floor anchor (lowest body voxel) is part of the set
-    for k in (1, 5, 17, 35):
-        pts = np.column_stack([centre[0] + r * np.cos(az), centre[1] + r * np.sin(az), z])
-        a = np.radians(10.0 * k)
-        rot = np.column_stack([centre[0] + r * np.cos(az + a), centre[1] + r * np.sin(az + a), z])
-        c0, d0 = descriptor_images(volume_descriptor(pts, pts))
-        c1, d1 = descriptor_images(volume_descriptor(rot, rot))
-        np.testing.assert_array_equal(np.roll(c0, k, axis=1), c1)
-        np.testing.assert_allclose(np.roll(d0, k, axis=1), d1, atol=1e-12)
+    pts = np.column_stack([centre[0] + r * np.cos(az), centre[1] + r * np.sin(az), z])
+    a = np.radians(10.0 * k)
+    rot = np.column_stack([centre[0] + r * np.cos(az + a), centre[1] + r * np.sin(az + a), z])
+    c0, d0 = descriptor_images(volume_descriptor(pts, pts))
+    c1, d1 = descriptor_images(volume_descriptor(rot, rot))
+    np.testing.assert_array_equal(np.roll(c0, k, axis=1), c1)
+    np.testing.assert_allclose(np.roll(d0, k, axis=1), d1, atol=1e-12)
 
 
 def test_cylinder_mean_distance_is_radius():
@@ -98,14 +119,17 @@ def test_cylinder_mean_distance_is_radius():
     assert counts.sum() == len(surf)
 
 
-def test_counts_sum_to_surface_voxels(rng):
-    surf, body = blob(rng)
+@settings(max_examples=20, deadline=None)
+@given(seed=seeds, above=arrays(np.float64, (3, 3), elements=st.floats(0.0, 5.0)))
+def test_counts_sum_to_surface_voxels(seed, above):
+    surf, body = blob(np.random.default_rng(seed))
     # some voxels above the 2.2 m range: clipped into the top division, still counted
-    surf = np.vstack([surf, [[0.4, 0.4, 3.0], [0.4, 0.4, 2.9]]])
+    high = above + [0.0, 0.0, body[:, 2].min() + 2.2]
+    surf = np.vstack([surf, high])
     f = volume_descriptor(surf, body)
     counts, dist = descriptor_images(f)
     assert counts.sum() == len(surf)
-    assert counts[-1].sum() >= 2
+    assert counts[-1].sum() >= 3
     assert np.all(np.isfinite(f)) and np.all(dist >= 0)
 
 
