@@ -30,8 +30,8 @@ import open3d as o3d
 
 from hulltrack.motion.procedural import procedural_motion
 from hulltrack.recon.camera import ring_rig
-from hulltrack.tools.io.capture import CaptureWriter
 from hulltrack.recon.silhouette import extract_silhouette
+from hulltrack.tools.io.capture import CaptureWriter
 from hulltrack.tools.studio import BodyModel, StudioRenderer, place_motion
 from hulltrack.tools.studio.render import _pixel_dirs
 

@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 from hulltrack.descriptors.codebook import Codebook, CodebookSizeError
-from hulltrack.descriptors.shape_context import contour_points, shape_context_feature, shape_contexts
+from hulltrack.descriptors.shape_context import (
+    contour_points,
+    shape_context_feature,
+    shape_contexts,
+)
 
 from .test_shape_context import figure_mask
 

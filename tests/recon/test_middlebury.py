@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from hulltrack.tools.io.calibration import CalibrationError, load_middlebury
 from hulltrack.recon.hull import Carver, Grid, voxel_pixels, voxel_points
+from hulltrack.tools.io.calibration import CalibrationError, load_middlebury
 
 # name: folder, prefix, README's tight bounding box, threshold, voxel (m)
 DATASETS = {

@@ -7,7 +7,12 @@ import cv2
 import numpy as np
 import pytest
 
-from hulltrack.recon.silhouette import SilhouetteConfig, clean_mask, extract_silhouette, subtract_background
+from hulltrack.recon.silhouette import (
+    SilhouetteConfig,
+    clean_mask,
+    extract_silhouette,
+    subtract_background,
+)
 
 H, W = 120, 160
 
