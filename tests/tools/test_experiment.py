@@ -8,19 +8,32 @@ import numpy as np
 import pytest
 
 from hulltrack.motion.procedural import transition_intervals
-from hulltrack.tools import experiment as ex
+from hulltrack.motion.registry import METHODS
+from hulltrack.tools.experiment.floors import nearest_pose_mm
+from hulltrack.tools.experiment.plot import Figure14, plot_figure14
+from hulltrack.tools.experiment.records import Record
+from hulltrack.tools.experiment.report import (
+    check_targets,
+    combine,
+    format_markdown,
+    load_results,
+    write_results,
+)
+from hulltrack.tools.experiment.sets import Clip, define_sets, load_spec, set_files
+from hulltrack.tools.experiment.sources import MotionSource
+from hulltrack.tools.io.jsonio import to_jsonable
 
 
 @pytest.fixture(scope="module")
 def source(shared_data):
-    return ex.MotionSource(shared_data)
+    return MotionSource(shared_data)
 
 
 @pytest.mark.parametrize("quick", [False, True])
 def test_sets_resolve_to_existing_files_and_windows(shared_data, source, quick):
-    sets = ex.define_sets(quick)
+    sets = define_sets(quick)
     assert sorted(sets) == [1, 2, 3]
-    files = ex.set_files(sets, shared_data)
+    files = set_files(sets, shared_data)
     assert files and all(p.is_file() for p in files), [p for p in files if not p.is_file()]
     for n, s in sets.items():
         # every action is trained and tested alone (T1); every clip is one of the set's actions
@@ -46,13 +59,13 @@ def test_sets_resolve_to_existing_files_and_windows(shared_data, source, quick):
 
 
 def test_window_outside_the_file_is_an_error(source):
-    bad = ex.Clip("mocap/cmu/002/02_03.bvh", "jog", 0, 500)
+    bad = Clip("mocap/cmu/002/02_03.bvh", "jog", 0, 500)
     with pytest.raises(ValueError, match="02_03.bvh.*outside"):
         source.clip(bad)
 
 
 def test_t2_crossfade_labels_follow_the_clips(source):
-    seq = next(q for q in ex.define_sets()[2].of("T2") if q.name == "T2_s02_walk-jog")
+    seq = next(q for q in define_sets()[2].of("T2") if q.name == "T2_s02_walk-jog")
     motion, built = source.sequence(seq)
     tf = built["transition_frames"]
     lengths = [len(source.clip(c)) - o for c, o in zip(seq.clips, built["offsets"])]
@@ -64,11 +77,11 @@ def test_t2_crossfade_labels_follow_the_clips(source):
     assert len(built["windows"]) == len(seq.clips) - 1
     for (a, b), c in zip(built["windows"], seq.clips[1:]):
         assert set(motion.labels[a:b]) == {c.action}  # the action entered
-    assert 0 <= min(built["offsets"]) and max(built["offsets"]) < ex.PHASE_SEARCH
+    assert 0 <= min(built["offsets"]) and max(built["offsets"]) < load_spec().crossfade.phase_search
 
 
 def test_real_transition_sequence_is_one_clip_whole(source):
-    seq = next(q for q in ex.define_sets()[3].of("T2") if q.kind == "real")
+    seq = next(q for q in define_sets()[3].of("T2") if q.kind == "real")
     motion, built = source.sequence(seq)
     assert built["windows"] == [] and set(motion.labels) == {"stop_and_start"}
     assert len(motion) == 249  # 131_01 at 30 fps
@@ -87,16 +100,16 @@ def _fake_results() -> dict:
                  "settings": {"size": [320, 240], "particles": 200, "iters": 50,
                               "transition_frames": 15}, "timing": {"track": 1.0}},
         "tables": tables,
-        "selection": {"volume": {"Set2 T2": {m: [0.5, np.float64(0.75)] for m in ex.METHODS}}},
+        "selection": {"volume": {"Set2 T2": {m: [0.5, np.float64(0.75)] for m in METHODS}}},
         "sets": {"2": {"title": "walk and jog", "actions": ["walk", "jog"], "notes": ["n"],
                        "training": {"walk": ["walk 35_01"]},
                        "sequences": {"T2_x": {"t": "T2", "kind": "crossfade", "frames": 100,
                                               "transitions": [(40, 55)], "clips": ["a", "b"],
                                               "note": ""}}}},
         "per_sequence": {"volume": {"2": {"T2_x": {m: {"rms_mm": 1.0, "frames": 100}
-                                                   for m in ex.METHODS}}}},
+                                                   for m in METHODS}}}},
     }
-    results["targets"] = ex.check_targets(results)
+    results["targets"] = check_targets(results)
     return results
 
 
@@ -108,35 +121,41 @@ def test_targets_are_checked_against_the_paper():
     assert t["M5_at_or_below_paper"] is False  # 31.5 > 25
     worse = _fake_results()
     worse["tables"]["volume"]["Set2 T2"]["M4"] = 30.0
-    (t,) = ex.check_targets(worse)
+    (t,) = check_targets(worse)
     assert not t["M5_lowest"] and t["lowest"] == "M4"
 
 
 def test_tables_markdown_and_json_round_trip(tmp_path):
     results = _fake_results()
-    ex.write_results(results, tmp_path)
-    loaded = ex.load_results(tmp_path / "tables.json")
-    assert loaded == json.loads(json.dumps(ex._jsonable(results)))
+    write_results(results, tmp_path)
+    loaded = load_results(tmp_path / "tables.json")
+    assert loaded == json.loads(json.dumps(to_jsonable(results)))
     assert loaded["tables"]["volume"]["Set2 T2"]["M5"] == 31.5
     md = (tmp_path / "tables.md").read_text()
-    assert md == ex.format_markdown(loaded)
+    assert md == format_markdown(loaded)
     # shaped like the paper's tables: rows Set x T, columns M1..M5, paper values alongside
     assert "| | M1 | M2 | M3 | M4 | M5 | frames |" in md
     assert "| Set2 T2 | 50.0 (39) | 48.0 (38) | 44.0 (34) | 40.0 (30) | 31.5 (25) | 335 |" in md
     assert "Table 2" in md and "| Set2 T1 | 60.0 (48) |" in md
     assert "| Set2 T2 | 50 / 75 |" in md  # selection: all frames / away from transitions
     assert "missed by 6.5 mm" in md
-    assert not list(tmp_path.glob(".*tmp"))
+    assert not list(tmp_path.glob(".*"))  # no temp file left behind
     with pytest.raises(ValueError, match="not an experiment results"):
         (tmp_path / "bad.json").write_text("{")
-        ex.load_results(tmp_path / "bad.json")
+        load_results(tmp_path / "bad.json")
+
+
+def _record(per_frame, acc=None, away=None, sequence="q", t="T1", method="M1",
+            feature="volume") -> Record:
+    per_frame = np.asarray(per_frame, dtype=float)
+    return Record(2, sequence, t, method, feature, per_frame,
+                  float(np.sqrt(np.mean(np.square(per_frame)))), len(per_frame), acc, away)
 
 
 def test_combine_pools_frames():
-    a = {"per_frame_mm": [10.0, 20.0], "selection_accuracy": 1.0, "selection_accuracy_away": None}
-    b = {"per_frame_mm": [30.0, 30.0, 30.0, 30.0], "selection_accuracy": 0.25,
-         "selection_accuracy_away": 0.5}
-    c = ex.combine([a, b])
+    a = _record([10.0, 20.0], 1.0, None)
+    b = _record([30.0, 30.0, 30.0, 30.0], 0.25, 0.5)
+    c = combine([a, b])
     assert c["frames"] == 6
     assert c["rms_mm"] == pytest.approx(np.sqrt(np.mean(np.square([10, 20, 30, 30, 30, 30]))))
     assert c["selection_accuracy"] == pytest.approx((2 * 1.0 + 4 * 0.25) / 6)
@@ -144,17 +163,19 @@ def test_combine_pools_frames():
 
 
 def test_choose_sets():
-    assert ex._choose_sets([1, 2, 3], quick=False) == [2, 1, 3]
-    assert ex._choose_sets([1, 2, 3], quick=True) == [2]
-    assert ex._choose_sets([3, 1], quick=True) == [3]
+    spec = load_spec()
+    assert spec.choose_sets([1, 2, 3], quick=False) == [2, 1, 3]
+    assert spec.choose_sets([1, 2, 3], quick=True) == [2]
+    assert spec.choose_sets([3, 1], quick=True) == [3]
     with pytest.raises(ValueError, match="unknown set"):
-        ex._choose_sets([4], quick=False)
+        spec.choose_sets([4], quick=False)
 
 
 def test_figure14_png(tmp_path):
-    curves = {m: list(np.linspace(10, 40, 50) + k) for k, m in enumerate(ex.METHODS)}
-    labels = ["walk"] * 20 + ["jog"] * 30
-    ex.plot_figure14(curves, [(20, 35)], labels, tmp_path / "f.png", "test")
+    curves = {m: np.linspace(10, 40, 50) + k for k, m in enumerate(METHODS)}
+    labels = ("walk",) * 20 + ("jog",) * 30
+    plot_figure14(Figure14(2, "T2_x", "volume", ((20, 35),), labels, curves), tmp_path / "f.png",
+                  "test")
     assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -165,11 +186,11 @@ def test_nearest_pose_reference_known_answers():
     walk = procedural_motion("walk", 40, seed=0)
     jog = procedural_motion("jog", 30, seed=1)
     # a test frame that is a training pose costs nothing, whatever else is in the set
-    np.testing.assert_allclose(ex.nearest_pose_mm(np.vstack([jog.poses, walk.poses]), walk), 0.0,
+    np.testing.assert_allclose(nearest_pose_mm(np.vstack([jog.poses, walk.poses]), walk), 0.0,
                                atol=1e-6)
     # one training pose: the error against it, as the tracker's metric computes it
-    one = ex.nearest_pose_mm(jog.poses[:1], walk)
+    one = nearest_pose_mm(jog.poses[:1], walk)
     ref = pose_error(walk.skeleton, np.repeat(jog.poses[:1], len(walk), 0), walk.poses)
     np.testing.assert_allclose(one, ref.per_frame_mm, rtol=1e-9)
     # more candidates never increase it
-    assert np.all(ex.nearest_pose_mm(jog.poses, walk) <= one + 1e-9)
+    assert np.all(nearest_pose_mm(jog.poses, walk) <= one + 1e-9)
