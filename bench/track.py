@@ -38,8 +38,9 @@ import torch
 from hulltrack.motion.gpdm import GPDMConfig, fit_gpdm
 from hulltrack.motion.procedural import GAITS, procedural_motion, procedural_sequence
 from hulltrack.motion.skeleton import forward_kinematics
-from hulltrack.tracker.filter import MultiModelFilter, TrackerConfig
+from hulltrack.tracker import MultiModelFilter, TrackerConfig
 from hulltrack.tracker.likelihood import observation_ok
+from hulltrack.tracker.threads import torch_threads
 
 
 def stand_in_bank(actions, frames: int, iters: int, feature_dim: int, seed: int = 0,
@@ -144,7 +145,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--per-model", type=int, default=500, help="particles per model")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    with torch_threads(args.threads):
+        run(args)
+
+
+def run(args: argparse.Namespace) -> None:
+    """The benchmark with parsed ``args`` (torch's thread count set by the caller)."""
     load0 = round(os.getloadavg()[0], 2)  # the machine is shared: wall-clock figures vary
 
     actions = list(GAITS)  # the paper's Set 3: six gaits

@@ -1,4 +1,5 @@
-"""Eq. 1 in log space against closed forms; log-sum-exp normalization."""
+"""Eq. 1 in log space against closed forms; log-sum-exp normalization; and one contract for
+every path of ``ModelLikelihood`` (fused / generic, float32 / float64)."""
 
 from __future__ import annotations
 
@@ -83,40 +84,107 @@ def test_observation_ok():
     assert not observation_ok(np.array([np.inf, 1.0]))
 
 
-@pytest.fixture(scope="module")
-def small_gpdm():
-    from hulltrack.motion.gpdm import GPDMConfig, fit_gpdm
-
-    rng = np.random.default_rng(0)
-    t = np.linspace(0, 4 * np.pi, 40)
-    poses = np.stack([np.sin(t + 0.2 * j) for j in range(51)], 1) * 0.3
-    feats = np.concatenate([poses @ rng.normal(size=(51, 20)),
-                            0.05 * rng.normal(size=(40, 20))], 1)  # full rank, 40-D
-    feats = (feats - feats.mean(0)) / feats.std(0)
-    g, _ = fit_gpdm([poses], [feats], GPDMConfig(max_iter=5, latent_dim=3))
-    return g, feats
+# ------------------------------------------------------------------------------------------
+# the contract of every ModelLikelihood path, checked against Eq. 1 on the float64
+# predictor's own mean and variance (``log_likelihood``)
 
 
-@pytest.mark.parametrize("dtype,rtol", [(torch.float64, 1e-9), (torch.float32, 2e-4)])
-def test_model_likelihood_fused_matches_predictor(small_gpdm, dtype, rtol):
-    """The low-rank distance equals Eq. 1 on the predictor's own mean and variance."""
-    g, feats = small_gpdm
-    pred = g.predictor(dtype=dtype)
-    ml = ModelLikelihood(pred, dtype)
-    assert ml.fused and ml.rank <= 40 and ml.feature_dim == 40
-    rng = np.random.default_rng(1)
-    X = g.X.numpy()
-    x = torch.as_tensor(np.concatenate([X[::3] + 0.1 * rng.normal(size=X[::3].shape),
-                                        3.0 * rng.normal(size=(10, 3))]), dtype=dtype)
-    p64 = g.predictor(dtype=torch.float64)
-    mean, var = p64.feature_mean(x.double()), p64.variance(x.double())
-    for f in (feats[7], feats[7] + rng.normal(size=40)):  # on and off the feature span
-        ref = log_likelihood(var, mean, torch.as_tensor(f)).numpy()
-        got = ml.log_c(x, f)
-        assert got.dtype == np.float64
-        np.testing.assert_allclose(got, ref, rtol=rtol, atol=rtol)
-        # the generic path gives the same
-        generic = ModelLikelihood(SimpleNamespace(feature_mean=pred.feature_mean,
-                                                  variance=pred.variance, X=pred.X), dtype)
-        assert not generic.fused
-        np.testing.assert_allclose(generic.log_c(x, f), ref, rtol=10 * rtol, atol=10 * rtol)
+class ModelLikelihoodContract:
+    """Subclasses set ``dtype``, ``rtol`` and ``fused`` and build the likelihood in ``make``."""
+
+    dtype: torch.dtype
+    rtol: float
+    fused: bool
+
+    def make(self, g) -> ModelLikelihood:
+        raise NotImplementedError
+
+    @pytest.fixture
+    def case(self, small_gpdm):
+        g, feats = small_gpdm
+        rng = np.random.default_rng(1)
+        X = g.X.numpy()
+        x = torch.as_tensor(np.concatenate([X[::3] + 0.1 * rng.normal(size=X[::3].shape),
+                                            3.0 * rng.normal(size=(10, 3))]), dtype=self.dtype)
+        on_span, off_span = feats[7], feats[7] + rng.normal(size=40)
+        return SimpleNamespace(g=g, ml=self.make(g), x=x, fs=(on_span, off_span))
+
+    def _reference(self, g, x, f, w_v=0.5, w_o=0.5) -> np.ndarray:
+        p64 = g.predictor(dtype=torch.float64)
+        mean, var = p64.feature_mean(x.double()), p64.variance(x.double())
+        return log_likelihood(var, mean, torch.as_tensor(f), w_v, w_o).numpy()
+
+    def test_path_and_feature_dim(self, case):
+        assert case.ml.fused == self.fused and case.ml.feature_dim == 40
+
+    def test_eq1_on_and_off_the_feature_span(self, case):
+        for f in case.fs:
+            got = case.ml.log_c(case.x, f)
+            assert got.dtype == np.float64 and got.shape == (len(case.x),)
+            np.testing.assert_allclose(got, self._reference(case.g, case.x, f),
+                                       rtol=self.rtol, atol=self.rtol)
+
+    def test_weights_enter_linearly(self, case):
+        f = case.fs[1]
+        var_term = case.ml.log_c(case.x, f, w_v=1.0, w_o=0.0)
+        dist_term = case.ml.log_c(case.x, f, w_v=0.0, w_o=1.0)
+        assert np.all(var_term <= self.rtol) and np.all(var_term >= -1.0 - self.rtol)
+        np.testing.assert_allclose(case.ml.log_c(case.x, f, w_v=2.0, w_o=0.3),
+                                   2.0 * var_term + 0.3 * dist_term,
+                                   rtol=10 * self.rtol, atol=10 * self.rtol)
+        np.testing.assert_allclose(case.ml.log_c(case.x, f, w_v=2.0, w_o=0.3),
+                                   self._reference(case.g, case.x, f, 2.0, 0.3),
+                                   rtol=self.rtol, atol=self.rtol)
+
+    def test_frames_do_not_leak(self, case):
+        """Each frame's feature gives its own answer, whatever came before."""
+        a = case.ml.log_c(case.x, case.fs[0])
+        b = case.ml.log_c(case.x, case.fs[1])
+        np.testing.assert_array_equal(case.ml.log_c(case.x, case.fs[0].copy()), a)
+        np.testing.assert_array_equal(case.ml.log_c(case.x, case.fs[1]), b)
+
+    def test_non_finite_latent_is_minus_inf(self, case):
+        x = case.x.clone()
+        x[2, 0] = torch.nan
+        x[4, 1] = torch.inf
+        got = case.ml.log_c(x, case.fs[0])
+        assert got[2] == -np.inf and got[4] == -np.inf and not np.isnan(got).any()
+        assert np.isfinite(np.delete(got, [2, 4])).all()
+
+
+class _Fused(ModelLikelihoodContract):
+    fused = True
+
+    def make(self, g):
+        return ModelLikelihood(g.predictor(dtype=self.dtype), self.dtype)
+
+    def test_rank_at_most_the_samples(self, case):
+        assert 1 <= case.ml.rank <= min(case.g.X.shape[0], case.ml.feature_dim)
+
+
+class _Generic(ModelLikelihoodContract):
+    """A predictor without the fields the fused path needs: Eq. 1 from the predicted
+    features."""
+
+    fused = False
+
+    def make(self, g):
+        pred = g.predictor(dtype=self.dtype)
+        return ModelLikelihood(SimpleNamespace(feature_mean=pred.feature_mean,
+                                               variance=pred.variance, X=pred.X), self.dtype)
+
+
+class TestFusedFloat64(_Fused):
+    dtype, rtol = torch.float64, 1e-9
+
+
+class TestFusedFloat32(_Fused):
+    dtype, rtol = torch.float32, 2e-4
+
+
+class TestGenericFloat64(_Generic):
+    dtype, rtol = torch.float64, 1e-8
+
+
+class TestGenericFloat32(_Generic):
+    dtype, rtol = torch.float32, 2e-3

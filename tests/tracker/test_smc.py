@@ -1,5 +1,5 @@
-"""The multi-model particle filter: mechanics on fake circle models with closed forms, and
-tracking with small real GPDMs fitted on procedural walk / jog."""
+"""The loop (``tracker.smc``): tracking on fake circle models with closed forms, and with
+small real GPDMs fitted on procedural walk / jog."""
 
 from __future__ import annotations
 
@@ -9,117 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from hulltrack.tracker.filter import (
-    METHODS,
-    MultiModelFilter,
-    TrackerConfig,
-    TrackFormatError,
-    load_track,
-    track,
-)
-
-# ------------------------------------------------------------------------------------------
-# fake models: latent points on the unit circle, one phase step per frame
-
-
-class _FakePredictor:
-    """f_D rotates by one sample step and pulls the radius to 1; features and poses are smooth
-    functions of the phase; the variance grows with the distance to the nearest sample."""
-
-    def __init__(self, X, A, pose_amp, dtype):
-        self.X = torch.as_tensor(X, dtype=dtype)
-        self.A = torch.as_tensor(A, dtype=dtype)
-        self.pose_amp = pose_amp
-        self.dtype = dtype
-        self.step = 2 * np.pi / len(X)
-
-    def _polar(self, x):
-        x = torch.as_tensor(x, dtype=self.dtype)
-        return torch.atan2(x[:, 1], x[:, 0]), x.norm(dim=1)
-
-    def dynamics_mean(self, x):
-        phi, r = self._polar(x)
-        r, phi = 0.5 + 0.5 * r, phi + self.step
-        return torch.stack([r * torch.cos(phi), r * torch.sin(phi)], 1)
-
-    def variance(self, x):
-        d2 = torch.cdist(torch.as_tensor(x, dtype=self.dtype), self.X).min(dim=1).values ** 2
-        return 1.0 - torch.exp(-d2 / 0.002)
-
-    def feature_mean(self, x):
-        phi, r = self._polar(x)
-        basis = torch.stack([torch.cos(phi), torch.sin(phi), torch.cos(2 * phi),
-                             torch.sin(2 * phi), r - 1], 1)
-        return basis @ self.A.T
-
-    def pose_mean(self, x):
-        phi, r = self._polar(x)
-        j = torch.arange(51, dtype=self.dtype)
-        return self.pose_amp * r[:, None] * torch.sin(phi[:, None] + 0.3 * j[None])
-
-
-class _FakeGPDM:
-    def __init__(self, n, A, pose_amp):
-        phi = 2 * np.pi * np.arange(n) / n
-        self.X = np.stack([np.cos(phi), np.sin(phi)], 1)
-        self.A, self.pose_amp = A, pose_amp
-
-    def predictor(self, dtype=torch.float32):
-        return _FakePredictor(self.X, self.A, self.pose_amp, dtype)
-
-    def latent_spread(self):
-        return self.X.std(0)
-
-    def dynamics_noise(self):
-        return 0.01
-
-
-N_FAKE = 60
-
-
-def _fake_bank(kind="independent", portals=True, seed=0, F=12):
-    rng = np.random.default_rng(seed)
-    names = ["walk", "jog"]
-    models = []
-    for k, name in enumerate(names):
-        g = _FakeGPDM(N_FAKE, rng.normal(size=(F, 5)) * 2, 0.2 + 0.2 * k)
-        ptm = np.full(N_FAKE, -1)
-        ptl = np.full((N_FAKE, 2), np.nan)
-        if portals:
-            rows = np.arange(0, N_FAKE, 5)  # every 5th sample: a portal to the same phase
-            ptm[rows], ptl[rows] = 1 - k, g.X[rows]
-        models.append(SimpleNamespace(name=name, gpdm=g, sample_action=np.array([name] * N_FAKE),
-                                      portal_target_model=ptm, portal_target_latent=ptl))
-    if kind != "independent":
-        m = models[0]
-        m.name = "unified"
-        m.sample_action = np.array(["walk"] * (N_FAKE // 2) + ["jog"] * (N_FAKE // 2))
-        m.portal_target_model = np.full(N_FAKE, -1)
-        models = [m]
-    return SimpleNamespace(kind=kind, actions=names, models=models,
-                           normalize=lambda f: 2.0 * np.asarray(f))
-
-
-def _fake_sequence(bank, segments):
-    """Raw features (normalize halves them back), labels and true poses of a phase sequence."""
-    feats, labels, poses, t = [], [], [], 0
-    for name, T in segments:
-        k = [m.name for m in bank.models].index(name)
-        p = bank.models[k].gpdm.predictor(torch.float64)
-        phi = 2 * np.pi * np.arange(t, t + T) / N_FAKE
-        x = np.stack([np.cos(phi), np.sin(phi)], 1)
-        feats.append(p.feature_mean(x).numpy() / 2.0)
-        poses.append(p.pose_mean(x).numpy())
-        labels += [name] * T
-        t += T
-    return np.concatenate(feats), labels, np.concatenate(poses)
-
-
-@pytest.fixture(scope="module")
-def fake():
-    bank = _fake_bank()
-    F, labels, poses = _fake_sequence(bank, [("walk", 40), ("jog", 40), ("walk", 40)])
-    return bank, F, labels, poses
+from hulltrack.tracker import TrackerConfig, track
+from hulltrack.tracker.threads import torch_threads
+from tests.tracker.fakes import N_FAKE, fake_bank, fake_sequence
 
 
 def test_fake_tracks_and_switches(fake):
@@ -144,34 +36,6 @@ def test_same_seed_same_track(fake):
     np.testing.assert_array_equal(a.particles, b.particles)
     np.testing.assert_array_equal(a.counts, b.counts)
     assert not np.array_equal(a.particles, c.particles)
-
-
-def test_portal_move_probability():
-    """Particles near a portal sample, with variance s_m^2 there and s_n^2 = 0 at the target
-    (a training latent of the fake): the fraction that moves is 1 / (exp(-s_m^2) + 1)."""
-    bank = _fake_bank()
-    n = 4000
-    flt = MultiModelFilter(bank, "M5", TrackerConfig(n_particles=n, dtype="float64"), seed=3)
-    m0 = flt.models[0]
-    assert float(m0.portal_var.max()) < 1e-12  # targets are training latents of the fake
-    for r in (1.0, 1.02, 1.04):  # radial offsets keep sample 5 (a portal) the nearest
-        x = torch.as_tensor(np.repeat(r * m0.X_np[[5]], n, 0))
-        s_m = float(m0.pred.variance(x[:1])[0])
-        x2, mid2 = flt._portal_moves(x, np.zeros(n, np.int64))
-        moved = mid2 == 1
-        p = 1.0 / (np.exp(-s_m) + 1.0)
-        assert abs(moved.mean() - p) < 4 * np.sqrt(p * (1 - p) / n)
-        # movers sit at the target latent, the others did not move
-        np.testing.assert_allclose(x2[torch.as_tensor(moved)].numpy(),
-                                   np.repeat(bank.models[0].portal_target_latent[[5]],
-                                             moved.sum(), 0))
-        np.testing.assert_allclose(x2[torch.as_tensor(~moved)].numpy(), x[:(~moved).sum()])
-        assert np.all(np.diff(mid2) >= 0)  # kept sorted by model
-    assert s_m > 0.1  # the offsets did span a range of variances
-    # a particle whose nearest sample has no portal never moves
-    x = torch.as_tensor(np.repeat(1.04 * m0.X_np[[6]], 500, 0))
-    _, mid2 = flt._portal_moves(x, np.zeros(500, np.int64))
-    assert np.all(mid2 == 0)
 
 
 def test_missing_frames_respread_no_nan(fake):
@@ -200,8 +64,8 @@ def test_missing_frames_respread_no_nan(fake):
 
 def test_vanishing_predictions_respread():
     """Non-finite predictions everywhere make every weight vanish: re-spread, flagged, no NaN."""
-    bank = _fake_bank()
-    F, _, _ = _fake_sequence(bank, [("walk", 5)])
+    bank = fake_bank()
+    F, _, _ = fake_sequence(bank, [("walk", 5)])
     for m in bank.models:
         g = m.gpdm
         orig = g.predictor
@@ -243,46 +107,9 @@ def test_single_model_methods_keep_one_model(fake):
     assert hops > 0
 
 
-def test_prune_and_restrict_next_weights(fake):
-    bank, F, _, _ = fake
-    cfg = TrackerConfig(n_particles=300, prune_ratio=0.01)
-    for method in ("M5", "M4"):
-        flt = MultiModelFilter(bank, method, cfg, seed=0)
-        e = flt.step(bank.normalize(F[0]))
-        logc = e.particle_logc.astype(np.float64)
-        kept = np.isfinite(flt.logw_next)
-        # M4 resamples only the selected model, and prunes relative to its best particle
-        pool = e.particle_model == e.selected if method == "M4" else np.ones(300, bool)
-        expect = pool & (logc >= logc[pool].max() + np.log(0.01) - 1e-6)
-        np.testing.assert_array_equal(kept, expect)
-        assert kept.sum() < 300  # the spread has particles far from the observation
-
-
-def test_diffusion_scale():
-    bank = _fake_bank()
-    chord = 2 * np.sin(np.pi / N_FAKE)
-    flt = MultiModelFilter(bank, "M5", TrackerConfig(diffusion=0.5), seed=0)
-    np.testing.assert_allclose(flt.sigma, 0.5 * chord, rtol=1e-9)
-    flt = MultiModelFilter(bank, "M5", TrackerConfig(diffusion=2.0,
-                                                     diffusion_scale="dynamics_noise"))
-    np.testing.assert_allclose(flt.sigma, 0.02)
-    flt = MultiModelFilter(bank, "M5", TrackerConfig(diffusion_scale="latent_spread"))
-    np.testing.assert_allclose(flt.sigma, 0.5 * np.sqrt(0.5), rtol=1e-6)
-
-
-def test_spread_evenly_over_models():
-    bank = _fake_bank()
-    flt = MultiModelFilter(bank, "M5", TrackerConfig(n_particles=101), seed=0)
-    x, mid = flt._spread(101)
-    assert sorted(np.bincount(mid).tolist()) == [50, 51]
-    # at training latents plus a diffusion of one chord: near the circle
-    r = x.norm(dim=1).numpy()
-    assert np.all(np.abs(r - 1) < 6 * flt.models[0].scale)
-
-
 def test_unified_action_of_nearest_sample():
-    bank = _fake_bank("unified")
-    F, _, _ = _fake_sequence(bank, [("unified", N_FAKE)])
+    bank = fake_bank("unified")
+    F, _, _ = fake_sequence(bank, [("unified", N_FAKE)])
     r = track(bank, F, "M1", TrackerConfig(n_particles=100), seed=0)
     phase = np.arange(N_FAKE) % N_FAKE
     truth = np.where(phase < N_FAKE // 2, "walk", "jog")
@@ -297,44 +124,29 @@ def test_method_bank_mismatch_and_bad_input(fake):
     with pytest.raises(ValueError, match="unified"):
         track(bank, F, "M1")
     with pytest.raises(ValueError, match="independent"):
-        track(_fake_bank("unified"), F, "M5")
+        track(fake_bank("unified"), F, "M5")
     with pytest.raises(ValueError, match="method"):
         track(bank, F, "M9")
     with pytest.raises(ValueError, match="predict 12"):
         track(bank, F[:, :5], "M5")
-    with pytest.raises(ValueError):
-        TrackerConfig(n_particles=0)
-    with pytest.raises(ValueError):
-        TrackerConfig(resampling="filterpy")
-    assert set(METHODS) == {"M1", "M2", "M3", "M4", "M5"}
 
 
-def test_save_load_round_trip(fake, tmp_path):
+def test_progress_and_collectors_see_every_frame(fake):
     bank, F, _, _ = fake
-    r = track(bank, F[:10], "M5", TrackerConfig(n_particles=40), seed=0, keep_particles=True)
-    p = tmp_path / "track.npz"
-    r.save(p)
-    assert [f.name for f in tmp_path.iterdir()] == ["track.npz"]  # no temp file left
-    q = load_track(p)
-    for name in ("poses", "latent_mean", "selected", "counts", "log_scores", "score_share",
-                 "respread", "observed", "switched", "particles", "particle_model",
-                 "particle_logc"):
-        np.testing.assert_array_equal(getattr(q, name), getattr(r, name))
-    assert q.selected_action == r.selected_action and q.config == r.config
-    assert q.method == "M5" and q.model_names == ["walk", "jog"]
-    r2 = track(bank, F[:5], "M5", TrackerConfig(n_particles=40), seed=0)
-    r2.save(p)
-    assert load_track(p).particles is None
-    (tmp_path / "bad.npz").write_bytes(b"not a track")
-    with pytest.raises(TrackFormatError, match="bad.npz"):
-        load_track(tmp_path / "bad.npz")
-
-
-def test_progress_called(fake):
-    bank, F, _, _ = fake
-    seen = []
-    track(bank, F[:4], "M5", TrackerConfig(n_particles=20), progress=lambda i, n: seen.append((i, n)))
+    seen, frames = [], []
+    extra = SimpleNamespace(collect=lambda t, e: frames.append((t, e.selected)),
+                            fields=dict)
+    r = track(bank, F[:4], "M5", TrackerConfig(n_particles=20),
+              progress=lambda i, n: seen.append((i, n)), collectors=[extra])
     assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert frames == list(enumerate(r.selected.tolist()))
+
+
+def test_thread_count_restored(fake):
+    bank, F, _, _ = fake
+    with torch_threads(2):
+        track(bank, F[:3], "M5", TrackerConfig(n_particles=20, num_threads=1))
+        assert torch.get_num_threads() == 2
 
 
 # ------------------------------------------------------------------------------------------
@@ -346,10 +158,8 @@ def test_progress_called(fake):
 @pytest.fixture(scope="module")
 def one_thread():
     # on the shared 2-core machine two torch threads oversubscribe the cores (bench/track.py)
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+    with torch_threads(1):
+        yield
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,171 @@
+"""The differences between M1-M5 as small policy objects used by the loop (``tracker.smc``).
+
+The state-space model (``tracker.state_space``) is the same for every method; what differs is
+
+- which model is selected at a frame with evidence (``ArgmaxScore``; M3 / M4:
+  ``CommitFromFreshSpread``),
+- whether the next resampling draws from the selected model only (``SingleModelRestriction``,
+  M3 / M4),
+- whether M3's switch test runs (``SwitchTest``),
+- and pruning (step 5, ``Pruning``, every method unless ``prune_ratio = 0``).
+
+``policies_for(spec, config)`` builds a method's set. Only ``SwitchTest`` keeps state (its
+reference of recent fits), so the loop builds a new set for every track.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hulltrack.tracker.config import TrackerConfig
+from hulltrack.tracker.methods import MethodSpec
+from hulltrack.tracker.state_space import BankStateSpace
+
+__all__ = [
+    "ArgmaxScore",
+    "CommitFromFreshSpread",
+    "Policies",
+    "Pruning",
+    "SingleModelRestriction",
+    "SwitchTest",
+    "policies_for",
+]
+
+
+class ArgmaxScore:
+    """Step 4: the model with the largest score (summed likelihood) is selected."""
+
+    def select(self, scores: np.ndarray, mid: np.ndarray, logc: np.ndarray,
+               fresh: bool) -> int:
+        """The selected model at a frame with evidence; ``fresh``: the particles come from a
+        spread (frame 0 or a re-spread)."""
+        return int(np.argmax(scores))
+
+
+class CommitFromFreshSpread(ArgmaxScore):
+    """M3 / M4: committing all particles to one model from a fresh spread, the model is
+    judged by its best particle, since a spread's summed score favours the model whose samples
+    cover more of the latent space, not the one that fits. Otherwise ``ArgmaxScore``."""
+
+    def select(self, scores: np.ndarray, mid: np.ndarray, logc: np.ndarray,
+               fresh: bool) -> int:
+        sel = super().select(scores, mid, logc, fresh)
+        if fresh:
+            sel = int(mid[int(np.argmax(logc))])
+        return sel
+
+
+class SingleModelRestriction:
+    """M3 / M4: the next resampling draws only from the selected model's particles, so all
+    particles live in one model (M4's portal hops leave it between resamplings)."""
+
+    def __call__(self, logw: np.ndarray, mid: np.ndarray, selected: int) -> None:
+        """Remove (log weight -inf, in place) the particles outside ``selected``."""
+        logw[mid != selected] = -np.inf
+
+
+@dataclass(frozen=True)
+class Pruning:
+    """Step 5: particles whose likelihood is below ``ratio`` times that of the best particle
+    that may be resampled are removed (weight 0), and replaced by draws from the survivors at
+    the next resampling, so the particle count stays fixed. Relative, because absolute
+    likelihoods depend on the feature normalization."""
+
+    ratio: float
+
+    def __call__(self, logw: np.ndarray) -> None:
+        """Remove (log weight -inf, in place) the particles below the threshold."""
+        logw[logw < np.max(logw) + np.log(self.ratio)] = -np.inf
+
+
+class SwitchTest:
+    """M3 (independent models, no paths, switching): re-spread into all models when the
+    current model's best particle degrades, and at least every ``window`` frames.
+
+    Scale-free: let D_t = -max_i log c_{t,i} (the best particle's dissimilarity,
+    w_v s^2 + w_o d^2). When D_t > ``ratio`` x the median of D over the last ``window`` frames
+    of this model that did not trigger the test (at least 3 of them), P fresh particles are
+    spread over all models and weighted; if the best fresh particle beats the best current
+    one (a fresh spread is not concentrated, so its summed score would be biased against it),
+    the filter takes the fresh particles of that particle's model (the others get c = 0),
+    otherwise it keeps its own and tests again at the next degraded frame (a failed test does
+    not raise the reference, so a persistently worse fit keeps being tested). The routine test
+    every ``window`` frames challenges a model chosen wrongly at the start, whose fit never
+    degrades relative to itself.
+    """
+
+    def __init__(self, ratio: float, window: int) -> None:
+        self.ratio = ratio
+        self.window = window
+        self.history: deque[float] = deque(maxlen=window)
+        self.since_test = 0
+
+    def forget(self) -> None:
+        """Drop the reference (after a re-spread: the fits before it are of other particles)."""
+        self.history.clear()
+
+    @staticmethod
+    def applies(mid: np.ndarray) -> bool:
+        """The test runs while all particles are in one model."""
+        return len(np.unique(mid)) == 1
+
+    def __call__(self, ssm: BankStateSpace, rng: np.random.Generator, x: torch.Tensor,
+                 mid: np.ndarray, logc: np.ndarray,
+                 f: np.ndarray) -> tuple[torch.Tensor, np.ndarray, np.ndarray]:
+        """The frame's particles (x, mid, logc): the kept ones, or the winning fresh spread."""
+        D = -float(np.max(logc))
+        h = self.history
+        self.since_test += 1
+        degraded = len(h) >= 3 and D > self.ratio * float(np.median(h))
+        if degraded or self.since_test >= self.window:
+            self.since_test = 0
+            x2, mid2 = ssm.spread(len(mid), rng)
+            logc2 = ssm.log_weight(x2, mid2, f)
+            # judged by the best particle: a fresh spread is not concentrated, so its summed
+            # likelihood is biased against it, while its best particle is a fair sample
+            if np.isfinite(logc2).any() and np.max(logc2) > np.max(logc):
+                h.clear()
+                best = mid2[int(np.argmax(logc2))]
+                logc2 = np.where(mid2 == best, logc2, -np.inf)  # keep the winner's particles
+                return x2, mid2, logc2
+            if not degraded:  # a routine test that failed: the frame is a normal one
+                h.append(D)
+            return x, mid, logc  # a failed test on a degraded frame leaves the reference
+        h.append(D)
+        return x, mid, logc
+
+
+@dataclass
+class Policies:
+    """One method's policies (``policies_for``); None: the method does without."""
+
+    selection: ArgmaxScore
+    restriction: SingleModelRestriction | None
+    pruning: Pruning | None
+    switch: SwitchTest | None
+
+    def next_log_weights(self, logc: np.ndarray, mid: np.ndarray, selected: int,
+                         evidence: bool) -> np.ndarray:
+        """Step 5 and the restriction: the log weights of the next resampling."""
+        logw = logc.copy()
+        if evidence:
+            if self.restriction is not None:
+                self.restriction(logw, mid, selected)
+            if self.pruning is not None:  # relative to the best particle that may be resampled
+                self.pruning(logw)
+        return logw
+
+
+def policies_for(spec: MethodSpec, config: TrackerConfig) -> Policies:
+    """The policies of method ``spec`` with ``config``'s parameters (fresh state)."""
+    return Policies(
+        selection=CommitFromFreshSpread() if spec.single_model else ArgmaxScore(),
+        restriction=SingleModelRestriction() if spec.single_model else None,
+        pruning=Pruning(config.prune_ratio) if config.prune_ratio > 0 else None,
+        switch=SwitchTest(config.switch_ratio, config.switch_window)
+        if spec.respread_switch else None,
+    )

@@ -1,0 +1,338 @@
+"""The bank's models as one state-space model over (model, latent point) particles.
+
+As in N. Chopin's *particles*, where a ``FeynmanKac`` model (M0, M, logG) is apart from the
+``SMC`` loop, this module holds what the paper says about one particle and knows nothing of
+the methods' policies (``tracker.policies``) or of the loop (``tracker.smc``). Its public steps
+are those of NOTES.md "Tracking with multiple models":
+
+- ``spread`` (step 1): n particles split as evenly as possible over the models (the remainder
+  to models chosen at random), each at a random training latent of its model plus Gaussian
+  diffusion of ``spread_diffusion`` times the model's diffusion scale;
+- ``propagate`` (step 2) = ``resample`` (by the previous weights, ``tracker.resampling``),
+  ``drift`` (each particle by its model's dynamics mean f_D) and ``diffuse`` (Eq. 2);
+- ``portal_moves`` (step 2, Sec. 4.3): moves between models through the synthesized samples;
+- ``log_weight`` (step 3): log c of Eq. 1 (``tracker.likelihood``);
+- ``model_scores`` and ``estimate`` (step 4): each model's summed likelihood, and the pose
+  f_O^P of the likelihood-weighted mean latent of one model's particles.
+
+Particles are ``x`` (P, d) torch (the predictors' dtype) and ``mid`` (P,) int64, their models,
+always sorted by model: each model's particles are one contiguous slice (``bounds``), so that
+every step makes one batched call per model. Every random draw comes from the Generator the
+caller passes, in a fixed order, so that the same seed gives the same track.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from hulltrack.motion.skeleton import POSE_DIM
+from hulltrack.tracker.config import TrackerConfig
+from hulltrack.tracker.likelihood import ModelLikelihood, normalize_log_weights
+from hulltrack.tracker.protocols import ActionModelLike, BankLike
+from hulltrack.tracker.resampling import SCHEMES
+
+__all__ = ["BankStateSpace", "LatentModel"]
+
+
+def _np(a: Any) -> np.ndarray:
+    if hasattr(a, "detach"):
+        a = a.detach().cpu().numpy()
+    return np.asarray(a, dtype=np.float64)
+
+
+def _call(fn: Callable, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    out = fn(x)
+    return torch.as_tensor(out).to(dtype=dtype, device=x.device)
+
+
+class LatentModel:
+    """One bank model prepared for the hot path: frozen predictor, latents, portals, scale.
+
+    ``scale`` is the model's diffusion scale (Eq. 2), by ``config.diffusion_scale``: "step",
+    the median distance between consecutive training latents (how far one frame of motion
+    moves in this space); "latent_spread", ``gpdm.latent_spread()`` averaged over dimensions;
+    "dynamics_noise", ``gpdm.dynamics_noise()`` (sigma_D). A degenerate value falls back to
+    the latents' mean standard deviation.
+    """
+
+    def __init__(self, am: ActionModelLike, config: TrackerConfig, dtype: torch.dtype,
+                 device: torch.device) -> None:
+        self.name = str(am.name)
+        g = am.gpdm
+        self.pred = g.predictor(dtype=dtype) if hasattr(g, "predictor") else g
+        X = _np(g.X)
+        if X.ndim != 2 or len(X) == 0 or not np.all(np.isfinite(X)):
+            raise ValueError(f"model {self.name!r}: training latents must be finite (N, d)")
+        self.X_np = X
+        self.X = torch.as_tensor(X, dtype=dtype, device=device)
+        self.n, self.d = X.shape
+        self.sample_action = np.asarray(am.sample_action, dtype=str)
+        ptm = getattr(am, "portal_target_model", None)
+        ptl = getattr(am, "portal_target_latent", None)
+        self.portal_model = (np.full(self.n, -1, np.int64) if ptm is None
+                             else np.asarray(ptm, dtype=np.int64).reshape(-1))
+        if len(self.portal_model) != self.n:
+            raise ValueError(f"model {self.name!r}: {len(self.portal_model)} portal entries for "
+                             f"{self.n} samples")
+        lat = np.zeros((self.n, self.d)) if ptl is None else _np(ptl).reshape(self.n, -1)
+        has = self.portal_model >= 0
+        if lat.shape != (self.n, self.d) or not np.all(np.isfinite(lat[has])):
+            raise ValueError(f"model {self.name!r}: portal target latents must be finite "
+                             f"({self.n}, {self.d}) where a portal exists")
+        self.portal_latent_np = np.where(has[:, None], lat, 0.0)
+        self.has_portals = bool(np.any(self.portal_model >= 0))
+        self.scale = self._scale(g, config.diffusion_scale)
+        self.obs = ModelLikelihood(self.pred, dtype, device)
+        # set by BankStateSpace: the portal targets as a tensor, and their variance s_n^2 in
+        # the target model (zero when the state space does not move particles)
+        self.portal_latent = torch.as_tensor(self.portal_latent_np, dtype=dtype, device=device)
+        self.portal_var = torch.zeros(self.n, dtype=dtype, device=device)
+
+    def _scale(self, g: Any, source: str) -> float:
+        if source == "step":
+            steps = np.linalg.norm(np.diff(self.X_np, axis=0), axis=1)
+            s = float(np.median(steps)) if len(steps) else 0.0
+        elif source == "latent_spread":
+            s = float(np.mean(_np(g.latent_spread())))
+        else:
+            s = float(np.mean(_np(g.dynamics_noise())))  # a standard deviation (motion/gpdm)
+        if not np.isfinite(s) or s <= 0:
+            # a degenerate model (one sample, constant latents): fall back to its latent std
+            s = float(np.mean(self.X_np.std(axis=0))) or 1e-3
+        return s
+
+
+class BankStateSpace:
+    """The bank's models as one state-space model (the module docstring).
+
+    Parameters
+    ----------
+    bank : ModelBank (motion/bank.py) or anything ``tracker.protocols.BankLike``.
+    config : TrackerConfig (diffusion, spread, Eq. 1 weights, resampling, dtype, device).
+    portals : prepare the portal moves (Sec. 4.3; M4 / M5): their targets' variances are
+        computed once here.
+
+    Attributes
+    ----------
+    models : list[LatentModel]; M = len(models); d latent dimension; feature_dim F.
+    sigma : (M,) standard deviation of Eq. 2 in each model, ``diffusion * scale_m``.
+    """
+
+    def __init__(self, bank: BankLike, config: TrackerConfig, portals: bool) -> None:
+        if not bank.models:
+            raise ValueError("the bank has no models")
+        self.bank_kind = bank.kind
+        self.config = config
+        self.portals = portals
+        self.dtype = config.torch_dtype
+        self.device = torch.device(config.device)
+        self.models = [LatentModel(am, config, self.dtype, self.device) for am in bank.models]
+        dims = {m.d for m in self.models}
+        if len(dims) != 1:
+            raise ValueError(f"all models need one latent dimension, got {sorted(dims)}")
+        self.d = dims.pop()
+        self.M = len(self.models)
+        self.sigma = np.array([config.diffusion * m.scale for m in self.models])
+        self._scheme = SCHEMES[config.resampling]
+        if portals:
+            self._prepare_portals()
+        fdims = {m.obs.feature_dim for m in self.models}
+        if len(fdims) != 1:
+            raise ValueError(f"all models need one feature dimension, got {sorted(fdims)}")
+        self.feature_dim = fdims.pop()
+
+    def _prepare_portals(self) -> None:
+        """The portal targets' variances s_n^2 in their target model (fixed points)."""
+        for m in self.models:
+            if not m.has_portals:
+                continue
+            bad = (m.portal_model >= self.M)
+            if bad.any():
+                raise ValueError(f"model {m.name!r}: portal to model {int(m.portal_model[bad][0])}"
+                                 f" of a bank of {self.M}")
+            for n in np.unique(m.portal_model[m.portal_model >= 0]):
+                rows = np.flatnonzero(m.portal_model == n)
+                var = _call(self.models[n].pred.variance, m.portal_latent[rows], self.dtype)
+                m.portal_var[torch.as_tensor(rows)] = var.reshape(-1)
+
+    # -- particle layout -------------------------------------------------------------------
+
+    def bounds(self, mid: np.ndarray) -> np.ndarray:
+        """(M+1,) slice bounds of each model's particles (mid sorted)."""
+        return np.searchsorted(mid, np.arange(self.M + 1), side="left")
+
+    def sort(self, x: torch.Tensor, mid: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
+        """x, mid ordered by model (stable: the order within a model is kept)."""
+        order = np.argsort(mid, kind="stable")
+        return x[torch.as_tensor(order, device=self.device)], mid[order]
+
+    # -- step 1 ----------------------------------------------------------------------------
+
+    def spread(self, n: int, rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
+        """Step 1: n particles over all models, at random training latents plus diffusion."""
+        base, rem = divmod(n, self.M)
+        per = np.full(self.M, base, dtype=np.int64)
+        per[rng.permutation(self.M)[:rem]] += 1
+        xs, mids = [], []
+        for k, m in enumerate(self.models):
+            if per[k] == 0:
+                continue
+            rows = rng.integers(0, m.n, size=per[k])
+            noise = rng.standard_normal((per[k], self.d))
+            xs.append(m.X_np[rows] + self.config.spread_diffusion * m.scale * noise)
+            mids.append(np.full(per[k], k, dtype=np.int64))
+        x = torch.as_tensor(np.concatenate(xs), dtype=self.dtype, device=self.device)
+        return x, np.concatenate(mids)
+
+    # -- step 2 ----------------------------------------------------------------------------
+
+    def resample(self, logw: np.ndarray, rng: np.random.Generator,
+                 n: int | None = None) -> np.ndarray:
+        """(n,) ancestors drawn in proportion to exp(logw) by ``config.resampling``."""
+        W, _ = normalize_log_weights(logw)
+        if W is None:  # the loop leaves finite weights, but never divide by 0
+            W = np.full(len(logw), 1.0 / len(logw))
+        return self._scheme(W, len(logw) if n is None else n, rng)
+
+    def drift(self, x: torch.Tensor, mid: np.ndarray,
+              ancestors: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
+        """f_D of each ancestor in its model: the drifted copies, sorted by model.
+
+        f_D runs once per distinct ancestor (after resampling most particles are copies, and
+        copies share their drift); mid is sorted, so the sorted distinct ancestors are
+        grouped by model.
+        """
+        uniq, inverse = np.unique(ancestors, return_inverse=True)
+        xu = x[torch.as_tensor(uniq, device=self.device)]
+        mu = mid[uniq]
+        b = self.bounds(mu)
+        parts = []
+        for k, m in enumerate(self.models):
+            if b[k + 1] > b[k]:
+                parts.append(_call(m.pred.dynamics_mean, xu[b[k]:b[k + 1]], self.dtype))
+        x = torch.cat(parts)[torch.as_tensor(inverse, device=self.device)]
+        mid = mu[inverse]
+        if np.any(np.diff(mid) < 0):  # only for a scheme that returns unsorted ancestors
+            x, mid = self.sort(x, mid)
+        return x, mid
+
+    def diffuse(self, x: torch.Tensor, mid: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
+        """Eq. 2: isotropic Gaussian diffusion of standard deviation ``sigma[model]``."""
+        noise = rng.standard_normal((len(mid), self.d)) * self.sigma[mid][:, None]
+        return x + torch.as_tensor(noise, dtype=self.dtype, device=self.device)
+
+    def propagate(self, x: torch.Tensor, mid: np.ndarray, logw: np.ndarray,
+                  rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
+        """Step 2: resample by the previous weights ``logw``, drift by f_D, diffuse (Eq. 2)."""
+        x, mid = self.drift(x, mid, self.resample(logw, rng))
+        return self.diffuse(x, mid, rng), mid
+
+    def portal_moves(self, x: torch.Tensor, mid: np.ndarray,
+                     rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
+        """Step 2, Sec. 4.3: moves between models through the synthesized samples.
+
+        A particle whose nearest training sample (Euclidean, in its model's latent space) has
+        a portal moves to the portal's target model n, exactly at the portal's target latent,
+        with probability exp(-s_n^2) / (exp(-s_m^2) + exp(-s_n^2)), s_m^2 its predictive
+        variance at its place in m and s_n^2 that of the target latent in n. Only the
+        candidates need s_m^2; the targets' s_n^2 are precomputed. Returns x, mid re-sorted by
+        model.
+        """
+        u = rng.random(len(mid))
+        b = self.bounds(mid)
+        x = x.clone()
+        mid = mid.copy()
+        for k, m in enumerate(self.models):
+            lo, hi = b[k], b[k + 1]
+            if hi == lo or not m.has_portals:
+                continue
+            nn = torch.cdist(x[lo:hi], m.X).argmin(dim=1).cpu().numpy()
+            target = m.portal_model[nn]
+            cand = np.flatnonzero(target >= 0)
+            if cand.size == 0:
+                continue
+            xc = x[lo:hi][torch.as_tensor(cand, device=self.device)]
+            s_m = _call(m.pred.variance, xc, self.dtype).reshape(-1).double().cpu().numpy()
+            s_n = m.portal_var[torch.as_tensor(nn[cand])].double().cpu().numpy()
+            # exp(-s_n)/(exp(-s_m)+exp(-s_n)) = 1/(1+exp(s_n-s_m)), overflow-free
+            p_move = 0.5 * (1.0 + np.tanh(0.5 * (s_m - s_n)))
+            go = cand[u[lo:hi][cand] < p_move]
+            if go.size == 0:
+                continue
+            rows = torch.as_tensor(lo + go, device=self.device)
+            x[rows] = m.portal_latent[torch.as_tensor(nn[go], device=self.device)]
+            mid[lo + go] = target[go]
+        return self.sort(x, mid)
+
+    # -- step 3 ----------------------------------------------------------------------------
+
+    def log_weight(self, x: torch.Tensor, mid: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Step 3: (P,) float64 log c of Eq. 1 for every particle; -inf (never NaN) for a
+        particle at a non-finite place or with a non-finite prediction.
+
+        ``f`` (F,) is the frame's feature in the bank's normalized units; pass the same array
+        for every call of a frame (each model caches its projection).
+        """
+        b = self.bounds(mid)
+        parts = []
+        for k, m in enumerate(self.models):
+            lo, hi = b[k], b[k + 1]
+            if hi > lo:
+                parts.append(m.obs.log_c(x[lo:hi], f, self.config.w_v, self.config.w_o))
+        logc = np.concatenate(parts)
+        # a particle that drifted to a non-finite place can never be chosen
+        bad = ~torch.isfinite(x).all(dim=1).cpu().numpy()
+        logc[bad | np.isnan(logc)] = -np.inf
+        return logc
+
+    # -- step 4 ----------------------------------------------------------------------------
+
+    def model_scores(self, mid: np.ndarray, logc: np.ndarray) -> np.ndarray:
+        """Step 4: (M,) log of each model's summed likelihood (-inf when it has no particle)."""
+        b = self.bounds(mid)
+        out = np.full(self.M, -np.inf)
+        for k in range(self.M):
+            if b[k + 1] > b[k]:
+                out[k] = normalize_log_weights(logc[b[k]:b[k + 1]])[1]
+        return out
+
+    def estimate(self, k: int, x: torch.Tensor, mid: np.ndarray, logc: np.ndarray | None,
+                 fallback_pose: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Step 4: (pose (51,), mean latent (d,)): f_O^P of the likelihood-weighted mean
+        latent of model k's particles (uniform weights when ``logc`` is None or vanishes).
+
+        Particles at non-finite places are left out; without any, the mean is the model's
+        mean training latent. A non-finite pose is replaced by ``fallback_pose`` (zeros when
+        None).
+        """
+        b = self.bounds(mid)
+        xs = x[b[k]:b[k + 1]].double().cpu().numpy()
+        W = None if logc is None else normalize_log_weights(logc[b[k]:b[k + 1]])[0]
+        if W is None:
+            W = np.full(len(xs), 1.0 / max(len(xs), 1))
+        ok = np.all(np.isfinite(xs), axis=1)
+        if not ok.all():
+            W = np.where(ok, W, 0.0)
+            W = W / W.sum() if W.sum() > 0 else ok / max(ok.sum(), 1)
+        xbar = (W[:, None] * np.where(ok[:, None], xs, 0.0)).sum(axis=0)
+        if not np.all(np.isfinite(xbar)) or len(xs) == 0:
+            xbar = self.models[k].X_np.mean(axis=0)
+        xt = torch.as_tensor(xbar[None], dtype=self.dtype, device=self.device)
+        pose = _call(self.models[k].pred.pose_mean, xt, self.dtype).double().cpu().numpy()[0]
+        if pose.shape != (POSE_DIM,) or not np.all(np.isfinite(pose)):
+            pose = fallback_pose if fallback_pose is not None else np.zeros(POSE_DIM)
+        return pose, xbar
+
+    def action(self, k: int, xbar: np.ndarray) -> str:
+        """The action of model k at latent xbar: the model's name in an independent bank,
+        else (one unified model, M1 / M2) the label of the training sample nearest to xbar
+        (Euclidean, latent space)."""
+        if self.bank_kind == "independent":
+            return self.models[k].name
+        m = self.models[k]
+        j = int(np.argmin(np.sum((m.X_np - xbar) ** 2, axis=1)))
+        return str(m.sample_action[j])
