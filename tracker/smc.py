@@ -133,7 +133,9 @@ class MultiModelFilter:
                              f"models predict {self.feature_dim}")
         return f if np.all(np.isfinite(f)) else None
 
-    def _particles(self, f: np.ndarray | None):
+    def _particles(
+        self, f: np.ndarray | None,
+    ) -> tuple[torch.Tensor, np.ndarray, np.ndarray, bool]:
         """Steps 1-3 of one frame: (x, mid, logc, respread); logc all -inf without ``f``."""
         ssm, rng, switch = self.ssm, self.rng, self.policies.switch
         if f is None:
