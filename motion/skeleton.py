@@ -21,7 +21,7 @@ Conventions
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -191,41 +191,31 @@ class Motion:
         """(T, 17, 3) world joint positions (pelvis-relative when ``with_root`` is False)."""
         return forward_kinematics(self.skeleton, self.poses, self.root if with_root else None)
 
+    def to_dict(self) -> dict[str, Any]:
+        """Arrays and plain values: the skeleton (``offsets``, ``skeleton_name``), ``poses``,
+        ``root``, ``fps``, ``name`` and ``labels`` (a list, or None)."""
+        return {
+            "offsets": self.skeleton.offsets,
+            "skeleton_name": self.skeleton.name,
+            "poses": self.poses,
+            "root": self.root,
+            "fps": self.fps,
+            "name": self.name,
+            "labels": None if self.labels is None else list(self.labels),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Motion:
+        """The Motion of ``to_dict``; KeyError / ValueError for a malformed dict."""
+        labels = d["labels"]
+        return cls(
+            Skeleton(np.asarray(d["offsets"]), str(d["skeleton_name"])),
+            d["poses"], d["root"], float(d["fps"]), str(d["name"]),
+            None if labels is None else [str(s) for s in labels],
+        )
+
     def slice(self, start: int, stop: int) -> Motion:
         """Frames [start, stop) as a new Motion."""
         labels = None if self.labels is None else list(self.labels[start:stop])
         return Motion(self.skeleton, self.poses[start:stop], self.root[start:stop], self.fps,
                       self.name, labels)
-
-
-def save_motion(motion: Motion, path: str | Path) -> None:
-    """Write a Motion as .npz atomically (temp file, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(
-        tmp,
-        offsets=motion.skeleton.offsets,
-        skeleton_name=np.array(motion.skeleton.name),
-        poses=motion.poses,
-        root=motion.root,
-        positions=motion.positions(),
-        fps=np.array(motion.fps),
-        name=np.array(motion.name),
-        labels=np.array(motion.labels if motion.labels is not None else [], dtype=str),
-        has_labels=np.array(motion.labels is not None),
-    )
-    tmp.replace(path)
-
-
-def load_motion(path: str | Path) -> Motion:
-    """Read a Motion written by ``save_motion``."""
-    path = Path(path)
-    try:
-        with np.load(path) as z:
-            labels = [str(s) for s in z["labels"]] if bool(z["has_labels"]) else None
-            return Motion(
-                Skeleton(z["offsets"], str(z["skeleton_name"])),
-                z["poses"], z["root"], float(z["fps"]), str(z["name"]), labels,
-            )
-    except (OSError, KeyError, ValueError) as exc:
-        raise ValueError(f"{path}: not a hulltrack motion file ({exc})") from exc

@@ -1,9 +1,15 @@
-"""The canonical skeleton: FK closed forms, heading removal, the Motion record, save/load."""
+"""The canonical skeleton: FK closed forms and invariances, heading removal, the Motion record.
+
+The motion file is tested in tests/tools/test_motion_file.py.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from hulltrack.motion.skeleton import (
@@ -18,9 +24,8 @@ from hulltrack.motion.skeleton import (
     forward_kinematics,
     global_rotations,
     heading,
-    load_motion,
+    pose_matrices,
     remove_heading,
-    save_motion,
 )
 
 J = JOINT_INDEX
@@ -53,10 +58,26 @@ def _pose(**rotvecs) -> np.ndarray:
     return p
 
 
+_angle = st.floats(-3.0, 3.0, allow_nan=False)
+POSES = arrays(np.float64, st.tuples(st.integers(1, 4), st.just(POSE_DIM)), elements=_angle)
+"""Any (T, 51) poses (rotation vectors up to 3 rad per component)."""
+
+
+@st.composite
+def upright_poses(draw):
+    """(T, 51) poses whose pelvis is a yaw of any angle times a tilt below ~0.9 rad, so that
+    its forward axis (and with it the heading) is well defined."""
+    poses = draw(POSES)
+    yaw = draw(arrays(np.float64, len(poses), elements=st.floats(-np.pi, np.pi)))
+    tilt = draw(arrays(np.float64, (len(poses), 3), elements=st.floats(-0.5, 0.5)))
+    poses[:, :3] = (Rotation.from_euler("z", yaw[:, None]) * Rotation.from_rotvec(tilt)).as_rotvec()
+    return poses
+
+
 def test_tables_are_consistent():
-    assert len(JOINTS) == len(PARENTS) == N_JOINTS == 17 and POSE_DIM == 51
+    assert len(JOINTS) == len(PARENTS) == len(JOINT_INDEX)
     assert all(p < c for c, p in enumerate(PARENTS))  # parents first: FK in one pass
-    assert len(BONES) == 16 and all(PARENTS[c] == p for p, c in BONES)
+    assert len(BONES) == N_JOINTS - 1 and all(PARENTS[c] == p for p, c in BONES)  # a tree
 
 
 def test_rest_pose_is_the_sum_of_offsets():
@@ -70,10 +91,10 @@ def test_rest_pose_is_the_sum_of_offsets():
     np.testing.assert_allclose(sk.bone_lengths()[J["lknee"]], 0.42)
 
 
-def test_knee_flexion_closed_form():
+@given(st.floats(-np.pi, np.pi))
+def test_knee_flexion_closed_form(theta):
     """A knee rotation of theta about +y swings the shin backwards: ankle at L(-sin, 0, -cos)."""
     sk = _skeleton()
-    theta = 0.7
     pos = forward_kinematics(sk, _pose(lknee=(0, theta, 0)))
     shin = pos[J["lankle"]] - pos[J["lknee"]]
     np.testing.assert_allclose(shin, 0.41 * np.array([-np.sin(theta), 0, -np.cos(theta)]),
@@ -83,57 +104,70 @@ def test_knee_flexion_closed_form():
     np.testing.assert_allclose(pos[J["rankle"]], rest[J["rankle"]])
 
 
-def test_rotations_compose_down_the_chain():
+_ROTVEC = arrays(np.float64, 3, elements=_angle)
+
+
+@given(_ROTVEC, _ROTVEC)
+def test_rotations_compose_down_the_chain(a, b):
     sk = _skeleton()
-    a, b = np.array([0.3, -0.2, 0.5]), np.array([-0.4, 0.1, 0.2])
     pose = _pose(lshoulder=a, lelbow=b)
     pos = forward_kinematics(sk, pose)
     ra, rb = Rotation.from_rotvec(a), Rotation.from_rotvec(b)
     thorax_to_elbow = ra.apply(sk.offsets[J["lelbow"]])
-    np.testing.assert_allclose(pos[J["lelbow"]] - pos[J["lshoulder"]], thorax_to_elbow)
+    np.testing.assert_allclose(pos[J["lelbow"]] - pos[J["lshoulder"]], thorax_to_elbow, atol=1e-12)
     np.testing.assert_allclose(pos[J["lwrist"]] - pos[J["lelbow"]],
                                (ra * rb).apply(sk.offsets[J["lwrist"]]), atol=1e-12)
     glob = global_rotations(pose)
     np.testing.assert_allclose(glob[J["lwrist"]], (ra * rb).as_matrix(), atol=1e-12)
 
 
-def test_pelvis_rotation_and_root_move_the_whole_body():
+@given(POSES, st.floats(-np.pi, np.pi), arrays(np.float64, 3, elements=st.floats(-5, 5)))
+def test_pelvis_rotation_and_root_move_the_whole_body(poses, psi, root):
     sk = _skeleton()
-    rng = np.random.default_rng(1)
-    poses = rng.normal(scale=0.3, size=(5, POSE_DIM))
-    yaw = Rotation.from_euler("z", 1.1)
+    yaw = Rotation.from_euler("z", psi)
     rotated = poses.copy()
     rotated[:, :3] = (yaw * Rotation.from_rotvec(poses[:, :3])).as_rotvec()
-    root = rng.normal(size=(5, 3))
     base = forward_kinematics(sk, poses)
-    moved = forward_kinematics(sk, rotated, root)
+    moved = forward_kinematics(sk, rotated, np.broadcast_to(root, (len(poses), 3)))
     np.testing.assert_allclose(moved, yaw.apply(base.reshape(-1, 3)).reshape(base.shape)
-                               + root[:, None], atol=1e-12)
-    # bone lengths do not depend on the pose
-    for p, c in BONES:
-        np.testing.assert_allclose(np.linalg.norm(moved[:, c] - moved[:, p], axis=-1),
-                                   np.linalg.norm(sk.offsets[c]))
+                               + root, atol=1e-9)
 
 
-def test_heading_and_its_removal():
+@given(POSES)
+def test_forward_kinematics_keeps_the_bone_lengths(poses):
     sk = _skeleton()
-    rng = np.random.default_rng(2)
-    poses = rng.normal(scale=0.2, size=(6, POSE_DIM))
-    psi = np.linspace(-3.0, 3.0, 6)
-    poses[:, :3] = (Rotation.from_euler("z", psi[:, None]) * Rotation.from_rotvec(
-        0.1 * rng.normal(size=(6, 3)))).as_rotvec()
+    pos = forward_kinematics(sk, poses)
+    parents, children = np.array(BONES).T
+    np.testing.assert_allclose(np.linalg.norm(pos[:, children] - pos[:, parents], axis=-1),
+                               np.broadcast_to(sk.bone_lengths()[children],
+                                               (len(poses), len(children))), atol=1e-12)
+    np.testing.assert_allclose(pos[:, 0], np.broadcast_to(sk.offsets[0], (len(poses), 3)),
+                               atol=1e-12)
+
+
+@given(upright_poses())
+def test_heading_removal_and_its_round_trip(poses):
+    sk = _skeleton()
     free = remove_heading(poses)
-    np.testing.assert_allclose(heading(free), 0.0, atol=1e-12)
-    np.testing.assert_allclose(free[:, 3:], poses[:, 3:])  # only the pelvis changes
+    np.testing.assert_allclose(np.sin(heading(free)), 0.0, atol=1e-9)
+    np.testing.assert_allclose(np.cos(heading(free)), 1.0, atol=1e-9)
+    np.testing.assert_array_equal(free[:, 3:], poses[:, 3:])  # only the pelvis changes
+    # removing minus the heading puts it back: the same rotations as before
+    back = remove_heading(free, yaw=-heading(poses))
+    np.testing.assert_allclose(pose_matrices(back), pose_matrices(poses), atol=1e-9)
     a, b = forward_kinematics(sk, poses), forward_kinematics(sk, free)
-    np.testing.assert_allclose(a[..., 2], b[..., 2], atol=1e-12)  # a yaw keeps heights
-    for t in range(6):  # and is a rotation about z by the removed heading
-        back = Rotation.from_euler("z", heading(poses[t])).apply(b[t])
-        np.testing.assert_allclose(back, a[t], atol=1e-12)
-    # removing a given yaw: a pure yaw of psi0 becomes a pure yaw of psi0 - yaw
+    np.testing.assert_allclose(a[..., 2], b[..., 2], atol=1e-9)  # a yaw keeps heights
+    # and is a rotation about z by the removed heading
+    turn = Rotation.from_euler("z", np.repeat(heading(poses), N_JOINTS)[:, None])
+    np.testing.assert_allclose(turn.apply(b.reshape(-1, 3)).reshape(a.shape), a, atol=1e-9)
+
+
+@given(st.floats(-np.pi, np.pi), st.floats(-np.pi, np.pi))
+def test_removing_a_given_yaw_from_a_pure_yaw(psi0, yaw):
     pure = np.zeros((1, POSE_DIM))
-    pure[0, :3] = (0, 0, 0.8)
-    np.testing.assert_allclose(heading(remove_heading(pure, 0.5)), 0.3)
+    pure[0, :3] = (0, 0, psi0)
+    got = heading(remove_heading(pure, yaw))[0]
+    np.testing.assert_allclose(np.exp(1j * got), np.exp(1j * (psi0 - yaw)), atol=1e-9)
 
 
 def test_skeleton_and_motion_validate_shapes():
@@ -160,26 +194,13 @@ def test_motion_positions_and_slice():
     np.testing.assert_allclose(s.positions(), m.positions()[2:5])
 
 
-@pytest.mark.parametrize("labels", [None, ["walk", "walk", "jog"]])
-def test_save_load_round_trip(tmp_path, labels):
+@given(POSES, st.booleans(), st.floats(1.0, 240.0))
+def test_motion_to_dict_from_dict_round_trip(poses, with_labels, fps):
     sk = _skeleton()
-    rng = np.random.default_rng(4)
-    m = Motion(sk, rng.normal(size=(3, POSE_DIM)), rng.normal(size=(3, 3)), 120.0, "clip",
-               labels)
-    path = tmp_path / "m.npz"
-    save_motion(m, path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.npz"]  # no temp file left
-    back = load_motion(path)
+    labels = [f"a{i % 2}" for i in range(len(poses))] if with_labels else None
+    m = Motion(sk, poses, np.cumsum(poses[:, :3], axis=0), fps, "clip", labels)
+    back = Motion.from_dict(m.to_dict())
     np.testing.assert_array_equal(back.poses, m.poses)
     np.testing.assert_array_equal(back.root, m.root)
     np.testing.assert_array_equal(back.skeleton.offsets, sk.offsets)
-    assert (back.fps, back.name, back.skeleton.name, back.labels) == (120.0, "clip", "test", labels)
-    with np.load(path) as z:
-        np.testing.assert_allclose(z["positions"], m.positions())
-
-
-def test_load_rejects_other_files(tmp_path):
-    bad = tmp_path / "bad.npz"
-    np.savez(bad, something=np.zeros(3))
-    with pytest.raises(ValueError, match="bad.npz"):
-        load_motion(bad)
+    assert (back.fps, back.name, back.skeleton.name, back.labels) == (fps, "clip", "test", labels)

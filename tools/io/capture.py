@@ -34,7 +34,8 @@ from typing import Any, Self
 import cv2
 import numpy as np
 
-from hulltrack.motion.skeleton import Motion, load_motion, save_motion
+from hulltrack.motion.skeleton import Motion
+from hulltrack.tools.io.motion_file import load_motion, save_motion
 from hulltrack.tools.io.calibration import load_calibration, save_calibration
 from hulltrack.recon.camera import Camera
 
