@@ -73,20 +73,35 @@ height linearly with them.
   ``max_pairs`` = 8 end point pairs (the most similar) per pair of actions, so that two long
   periodic clips (one end point per cycle pair) do not swamp a model with path samples; the
   footnote leaves the number of paths to the task.
+
+``PathOptions`` holds all these settings in one typed record (what a bank stores), and
+``world_path_joints`` places a path's heading-free rows back in the world of its end frames
+(the input of the path features, Sec. 5.2).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.ndimage import maximum_filter
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Motion, Skeleton, forward_kinematics, remove_heading
+from hulltrack.motion.skeleton import (
+    N_JOINTS,
+    POSE_DIM,
+    Motion,
+    Skeleton,
+    forward_kinematics,
+    heading,
+    remove_heading,
+)
 
 __all__ = [
+    "PathOptions",
     "TransitionPath",
     "find_end_points",
     "pose_angles",
@@ -94,10 +109,72 @@ __all__ = [
     "synthesize_path",
     "theta2",
     "transition_paths",
+    "world_path_joints",
 ]
 
 _MARGIN = 2  # samples needed beyond an end point by the junction test
 _MIN_PACE = 0.25  # "ramp": slowest junction pace, as a fraction of y_max
+RULES = ("step", "percentile")  # threshold rules of find_end_points
+SPACINGS = ("ramp", "equal")  # step spacings of synthesize_path
+
+
+@dataclass(frozen=True)
+class PathOptions:
+    """The settings of ``transition_paths``: its end points (``find_end_points``) and its
+    synthesis (``synthesize_path``); the defaults are the module docstring's decisions.
+
+    A bank stores them (``to_dict``) and reuses them for every later action (``add_action``).
+
+    Attributes
+    ----------
+    threshold, rule, factor, radius, max_pairs
+        ``find_end_points``'s threshold (metres, overrides ``rule``), threshold rule
+        ("step" | "percentile"), its factor, suppression radius (frames) and pair cap.
+    T, max_frames, max_shift, min_synth, spacing
+        ``synthesize_path``'s P1 window half-width, largest N_I, largest number of P2 moves
+        (None: T), smallest N_I and step spacing ("ramp" | "equal").
+    """
+
+    threshold: float | None = None
+    rule: str = "step"
+    factor: float | None = None
+    radius: int = 8
+    max_pairs: int | None = 8
+    T: int = 30
+    max_frames: int = 60
+    max_shift: int | None = None
+    min_synth: int = 1
+    spacing: str = "ramp"
+
+    def __post_init__(self) -> None:
+        # checked here, not first in the middle of training a bank
+        if self.rule not in RULES:
+            raise ValueError(f"path options: unknown rule {self.rule!r} {RULES}")
+        if self.spacing not in SPACINGS:
+            raise ValueError(f"path options: unknown spacing {self.spacing!r} {SPACINGS}")
+
+    def end_point_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of ``find_end_points``."""
+        return {"threshold": self.threshold, "rule": self.rule, "factor": self.factor,
+                "radius": self.radius, "max_pairs": self.max_pairs}
+
+    def synthesis_kwargs(self) -> dict[str, Any]:
+        """The keyword arguments of ``synthesize_path`` (but the skeleton and the names)."""
+        return {"T": self.T, "max_frames": self.max_frames, "max_shift": self.max_shift,
+                "min_synth": self.min_synth, "spacing": self.spacing}
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values (every field)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PathOptions:
+        """From ``to_dict`` (missing fields take their defaults); an unknown key is an error."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"path options: unknown option(s) {unknown}; known: {sorted(names)}")
+        return cls(**d)
 
 
 @dataclass
@@ -267,7 +344,7 @@ def find_end_points(
                 raise ValueError(f"find_end_points: percentile must be in (0, 100], got {f}")
             threshold = float(np.percentile(dist, f))
         else:
-            raise ValueError(f"find_end_points: unknown rule {rule!r} (step, percentile)")
+            raise ValueError(f"find_end_points: unknown rule {rule!r} {RULES}")
     sim = -dist
     peak = sim >= maximum_filter(sim, size=2 * radius + 1, mode="nearest")
     peak &= dist <= threshold
@@ -426,8 +503,8 @@ def synthesize_path(
     if T < 1 or max_frames < min_synth or min_synth < 0:
         raise ValueError(f"synthesize_path: need T >= 1 and max_frames >= min_synth >= 0, got "
                          f"T={T}, max_frames={max_frames}, min_synth={min_synth}")
-    if spacing not in ("equal", "ramp"):
-        raise ValueError(f"synthesize_path: unknown spacing {spacing!r} (equal, ramp)")
+    if spacing not in SPACINGS:
+        raise ValueError(f"synthesize_path: unknown spacing {spacing!r} {SPACINGS}")
     skel = motion_a.skeleton if skeleton is None else skeleton
     max_shift = T if max_shift is None else int(max_shift)
     pa_free, pb_free = remove_heading(motion_a.poses), remove_heading(motion_b.poses)
@@ -497,24 +574,22 @@ def _action_name(motion: Motion) -> str:
 def transition_paths(
     motion_a: Motion,
     motion_b: Motion,
-    threshold: float | None = None,
-    rule: str = "step",
-    factor: float | None = None,
-    radius: int = 8,
-    T: int = 30,
-    max_frames: int = 60,
-    max_shift: int | None = None,
-    min_synth: int = 1,
-    spacing: str = "ramp",
-    max_pairs: int | None = 8,
+    options: PathOptions | None = None,
     include_rejected: bool = False,
 ) -> list[TransitionPath]:
     """All transition paths between two actions, both directions (P3), one per end point pair
     (P4).
 
-    Poses of both clips are compared and synthesized on ``motion_a``'s skeleton. The
-    end-point arguments are those of ``find_end_points``, the others those of
-    ``synthesize_path``.
+    Poses of both clips are compared and synthesized on ``motion_a``'s skeleton.
+
+    Parameters
+    ----------
+    motion_a, motion_b : Motion
+    options : PathOptions, optional
+        The end-point settings (``find_end_points``) and the synthesis settings
+        (``synthesize_path``); the defaults when None.
+    include_rejected : bool
+        Also return the paths that failed P2.
 
     Returns
     -------
@@ -522,17 +597,35 @@ def transition_paths(
     a -> b from (i, j) then the path b -> a from (j, i); paths that failed P2 are left out
     unless ``include_rejected``.
     """
+    opts = PathOptions() if options is None else options
     skel = motion_a.skeleton
     pa, pb = pose_frame_positions(motion_a, skel), pose_frame_positions(motion_b, skel)
-    pairs = find_end_points(pa, pb, threshold=threshold, rule=rule, factor=factor, radius=radius,
-                            max_pairs=max_pairs)
+    pairs = find_end_points(pa, pb, **opts.end_point_kwargs())
     name_a, name_b = _action_name(motion_a), _action_name(motion_b)
-    opts = {"T": T, "max_frames": max_frames, "max_shift": max_shift, "min_synth": min_synth,
-            "spacing": spacing, "skeleton": skel}
+    synth = opts.synthesis_kwargs() | {"skeleton": skel}
     out = []
     for i, j in pairs:
-        for p in (synthesize_path(motion_a, i, motion_b, j, source=name_a, target=name_b, **opts),
-                  synthesize_path(motion_b, j, motion_a, i, source=name_b, target=name_a, **opts)):
+        for p in (synthesize_path(motion_a, i, motion_b, j, source=name_a, target=name_b, **synth),
+                  synthesize_path(motion_b, j, motion_a, i, source=name_b, target=name_a, **synth)):
             if p.accepted or include_rejected:
                 out.append(p)
     return out
+
+
+# --------------------------------------------------------------------------- world joints
+def world_path_joints(motion_a: Motion, i: int, motion_b: Motion, j: int,
+                      path_poses: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+    """(K, 17, 3) world joint positions of a transition path's rows (Sec. 5.2 input).
+
+    The path's poses are heading-free; its heading is interpolated (unwrapped) between the
+    two end frames' headings and its root linearly between their roots, both by the path's
+    slerp parameter ``u`` (uniform when omitted), so that its first and last rows coincide
+    with the end frames in the world where their hulls were carved.
+    """
+    s = np.linspace(0.0, 1.0, len(path_poses)) if u is None else np.asarray(u, dtype=np.float64)
+    ya, yb = heading(motion_a.poses[i]), heading(motion_b.poses[j])
+    yb = ya + np.angle(np.exp(1j * (yb - ya)))
+    yaw = (1 - s) * ya + s * yb
+    root = (1 - s)[:, None] * motion_a.root[i] + s[:, None] * motion_b.root[j]
+    posed = remove_heading(path_poses, yaw=-yaw)
+    return forward_kinematics(motion_a.skeleton, posed, root)

@@ -22,17 +22,14 @@ Decisions
 - ``dynamics_mean(x)`` = f_D(x), the mean next latent point (Wang et al. predict x_{t+1}, not a
   difference). ``dynamics_noise()`` is the dynamics GP's noise *standard deviation* sigma_D (latent
   units), for the tracker's diffusion scale; ``latent_spread()`` the per-dimension std of X.
-- Files: ``torch.save`` of a plain dict of tensors, numbers and strings, written to a temp file
-  and renamed; ``GPDM.load`` refuses another format or version with ``GPDMFormatError``.
+- State: ``to_dict`` / ``from_dict``, a plain dict of tensors, numbers and strings; the file
+  format (``torch.save`` of it, with a format name and version) is tools/io/gpdm_file.py.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,14 +39,6 @@ from hulltrack.motion.gpdm.kernels import LinearKernel, RBFKernel, RBFLinearKern
 from hulltrack.motion.gpdm.objective import HyperParams, dynamics_pairs
 
 Tensor = torch.Tensor
-
-FORMAT = "hulltrack.gpdm"
-FORMAT_VERSION = 1
-
-
-class GPDMFormatError(ValueError):
-    """A model file that is not a hulltrack GPDM of the supported format version."""
-
 
 def _scalar(v: float, dtype: torch.dtype, device: torch.device | str) -> Tensor:
     return torch.tensor(float(v), dtype=dtype, device=device)
@@ -150,7 +139,7 @@ class GPDM:
     """A fitted GPDM with a latent space shared by poses and (optionally) features.
 
     Build it with ``GPDM.build`` (from latents, hyper-parameters and training data: what
-    ``fit_gpdm`` does) or ``GPDM.load``. Attributes: ``X`` (N, d) float64 tensor,
+    ``fit_gpdm`` does) or ``GPDM.from_dict``. Attributes: ``X`` (N, d) float64 tensor,
     ``seq_lengths`` tuple, ``hyper`` dict of log hyper-parameters (objective.HyperParams
     names), ``settings`` and ``report`` (plain dicts from training).
     """
@@ -298,11 +287,15 @@ class GPDM:
         """(d,) per-dimension standard deviation of the training latents X."""
         return self.X.std(0, unbiased=False)
 
-    # ------------------------------------------------------------------ files
+    # ------------------------------------------------------------------ state
+    _STATE = ("X", "seq_lengths", "hyper", "pose_offset", "pose_beta", "pose_chol",
+              "dyn_beta", "dyn_chol", "feature_offset", "feature_beta", "feature_chol",
+              "settings", "report")
+
     def to_dict(self) -> dict[str, Any]:
-        """The plain dict that ``save`` writes (tensors, numbers, strings, lists)."""
+        """The model's state: tensors, numbers, strings, lists and dicts of them (what
+        ``torch.load(weights_only=True)`` reads back; tools/io/gpdm_file.py writes it)."""
         return {
-            "format": FORMAT, "version": FORMAT_VERSION,
             "X": self.X, "seq_lengths": list(self.seq_lengths), "hyper": dict(self.hyper),
             "pose_offset": self.pose_offset, "pose_beta": self.pose_beta,
             "pose_chol": self.pose_chol, "dyn_beta": self.dyn_beta, "dyn_chol": self.dyn_chol,
@@ -311,46 +304,13 @@ class GPDM:
             "settings": _plain(self.settings), "report": _plain(self.report),
         }
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write the model to ``path`` atomically (temp file in the same folder, then rename)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                torch.save(self.to_dict(), fh)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
-
     @classmethod
-    def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> GPDM:
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            raise GPDMFormatError(f"{source}: not a hulltrack GPDM file")
-        if d.get("version") != FORMAT_VERSION:
-            raise GPDMFormatError(f"{source}: GPDM format version {d.get('version')!r}, "
-                                  f"this hulltrack reads version {FORMAT_VERSION}")
-        keys = ("X", "seq_lengths", "hyper", "pose_offset", "pose_beta", "pose_chol",
-                "dyn_beta", "dyn_chol", "feature_offset", "feature_beta", "feature_chol",
-                "settings", "report")
-        missing = [k for k in keys if k not in d]
+    def from_dict(cls, d: dict[str, Any]) -> GPDM:
+        """The GPDM of ``to_dict`` (no factor is recomputed); KeyError names the missing keys."""
+        missing = [k for k in cls._STATE if k not in d]
         if missing:
-            raise GPDMFormatError(f"{source}: GPDM file lacks {missing}")
-        return cls(**{k: d[k] for k in keys})
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> GPDM:
-        """Read a model written by ``save``; GPDMFormatError for another format or version."""
-        path = Path(path)
-        try:
-            d = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise
-        except Exception as exc:  # unpickling errors of a foreign or corrupt file
-            raise GPDMFormatError(f"{path}: cannot read a GPDM file ({exc})") from exc
-        return cls.from_dict(d, str(path))
+            raise KeyError(f"GPDM state lacks {missing}")
+        return cls(**{k: d[k] for k in cls._STATE})
 
     def __repr__(self) -> str:
         return (f"GPDM(N={self.n_frames}, d={self.latent_dim}, sequences={len(self.seq_lengths)}, "

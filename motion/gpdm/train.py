@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -107,6 +107,26 @@ class GPDMConfig:
         if self.feature_weight <= 0 or self.latent_scale <= 0 or self.x1_std <= 0:
             # feature_weight 0 would leave the feature GP's hyper-parameters to the prior alone
             raise ValueError("feature_weight, latent_scale and x1_std must be > 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain values of every field (tuples stay tuples)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> GPDMConfig:
+        """The config of ``to_dict`` or of its JSON form (lists become tuples again).
+
+        Keys that are no field are ignored, and missing fields take their defaults, so that a
+        config recorded by another version of hulltrack still reads.
+        """
+        names = {f.name for f in fields(cls)}
+
+        def tup(v: Any) -> Any:
+            return tuple(v) if isinstance(v, list) else v
+
+        kwargs = {k: ({kk: tup(vv) for kk, vv in v.items()} if isinstance(v, dict) else tup(v))
+                  for k, v in d.items() if k in names}
+        return cls(**kwargs)
 
 
 def _stack(seqs: list[np.ndarray], what: str, dim: int | None = None) -> tuple[np.ndarray, list[int]]:

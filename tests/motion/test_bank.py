@@ -1,60 +1,36 @@
-"""The model bank: L1-L3 structure, portals, files, add_action, M1 / M2 baselines.
+"""The model bank: L1-L3 structure, portals, add_action, M1 / M2 baselines, the records.
 
-Tiny banks of procedural gaits with a cheap stand-in feature (a fixed random linear map of
-the root-centred, heading-free joint positions plus noise) and few GPDM iterations.
+Tiny banks of procedural gaits (tests/motion/tiny_banks.py); the bank folder format is tested
+in tests/tools/test_bank_file.py.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
+import dataclasses
 
 import numpy as np
 import pytest
-import torch
+from hypothesis import given
+from hypothesis import strategies as st
 
 from hulltrack.motion.bank import (
-    FORMAT_VERSION,
-    MANIFEST,
     ActionData,
-    BankFormatError,
+    ModelBank,
+    PathRecord,
+    Portal,
     add_action,
     build_bank,
-    load_bank,
+    portal_arrays,
 )
 from hulltrack.motion.gpdm import GPDMConfig
-from hulltrack.motion.paths import pose_frame_positions, transition_paths
+from hulltrack.motion.paths import PathOptions, transition_paths
 from hulltrack.motion.procedural import procedural_motion
-
-N_FRAMES = 50
-DIM = 24
-NAMES = ("walk", "fast_walk", "jog")
-CONFIG = GPDMConfig(max_iter=8, num_threads=1)
-_PROJ = np.random.default_rng(7).standard_normal((51, DIM))
-
-
-def _feature(pos: np.ndarray) -> np.ndarray:
-    return pos.reshape(len(pos), -1) @ _PROJ
-
-
-def _action(name: str, seed: int, clips=None) -> ActionData:
-    m = procedural_motion(name, N_FRAMES, seed=seed)
-    noise = 0.01 * np.random.default_rng(100 + seed).standard_normal((N_FRAMES, DIM))
-    return ActionData(name, m, _feature(pose_frame_positions(m)) + noise, clip_lengths=clips)
-
-
-def path_features(a: ActionData, b: ActionData, path) -> np.ndarray:
-    """Stand-in of the voxel interpolation: the same map of the path's joint positions, with
-    the end rows the end frames' own features."""
-    f = _feature(path.positions)
-    f[0], f[-1] = a.features[path.i], b.features[path.j]
-    return f
+from tests.motion.tiny_banks import CONFIG, DIM, N_FRAMES, NAMES, make_actions, path_features
 
 
 @pytest.fixture(scope="module")
 def actions() -> list[ActionData]:
-    # walk in two clips: each clip its own GPDM sequence
-    return [_action(n, k, clips=(30, 20) if n == "walk" else None) for k, n in enumerate(NAMES)]
+    return make_actions()
 
 
 @pytest.fixture(scope="module")
@@ -62,11 +38,11 @@ def bank3(actions):
     return build_bank(actions, "independent", path_feature_fn=path_features, gpdm_config=CONFIG)
 
 
-def _end_in(rec: dict, action: str) -> int:
+def _end_in(rec: PathRecord, action: str) -> int:
     """Frame of ``action`` at which path record ``rec`` ends."""
-    frame = rec["i"] if rec["from"] == action else rec["j"]
-    key = "end_in_other" if NAMES[rec["other_model"]] == action else "end_in_model"
-    assert rec[key] == frame
+    frame = rec.i if rec.source == action else rec.j
+    end = rec.end_in_other if NAMES[rec.other_model] == action else rec.end_in_model
+    assert end == frame
     return frame
 
 
@@ -80,10 +56,8 @@ def test_l1_l3_structure(bank3, actions):
         expected = [
             (j, p) for j in range(i) for p in transition_paths(act.motion, actions[j].motion)
         ]
-        recs = [r for r in bank3.paths if r["model"] == i]
-        assert [(r["other_model"], r["n_synth"]) for r in recs] == [
-            (j, p.n_synth) for j, p in expected
-        ]
+        recs = [r for r in bank3.paths if r.model == i]
+        assert [(r.other_model, r.n_synth) for r in recs] == [(j, p.n_synth) for j, p in expected]
         n_paths_total += len(recs)
         t = N_FRAMES
         assert model.n_samples == t + sum(p.n_synth for _, p in expected)
@@ -98,28 +72,25 @@ def test_l1_l3_structure(bank3, actions):
         for pid in np.unique(model.sample_path[t:]):
             rows = np.flatnonzero(model.sample_path == pid)
             rec = bank3.paths[pid]
-            assert (
-                rec["id"] == pid and rec["model"] == i and rec["samples"] == [rows[0], rows[-1] + 1]
-            )
+            assert rec.id == pid and rec.model == i and rec.samples == (rows[0], rows[-1] + 1)
             np.testing.assert_array_equal(
-                model.sample_path_index[rows], np.arange(1, rec["n_synth"] + 1)
+                model.sample_path_index[rows], np.arange(1, rec.n_synth + 1)
             )
-            assert (model.sample_other_model[rows] == rec["other_model"]).all()
-            assert {rec["from"], rec["to"]} == {act.name, NAMES[rec["other_model"]]}
+            assert (model.sample_other_model[rows] == rec.other_model).all()
+            assert {rec.source, rec.target} == {act.name, NAMES[rec.other_model]}
     assert n_paths_total == len(bank3.paths) > 0
-    assert any(r["from"] == "walk" for r in bank3.paths) and any(
-        r["to"] == "walk" for r in bank3.paths
-    )
+    assert any(r.source == "walk" for r in bank3.paths)
+    assert any(r.target == "walk" for r in bank3.paths)
 
 
 def test_portals(bank3, actions):
-    for i, model in enumerate(bank3.models):
+    for model in bank3.models:
         syn = np.flatnonzero(model.sample_is_synthetic)
         # forward: each synthesized sample -> the path's end frame in the other model
         np.testing.assert_array_equal(model.portal_target_model[syn], model.sample_other_model[syn])
         for s in syn:
             rec = bank3.paths[model.sample_path[s]]
-            j = rec["other_model"]
+            j = rec.other_model
             np.testing.assert_array_equal(
                 model.portal_target_latent[s], bank3.models[j].latent[_end_in(rec, NAMES[j])]
             )
@@ -130,135 +101,115 @@ def test_portals(bank3, actions):
             np.testing.assert_array_equal(model.nearest_samples(probe), [syn[0], 3])
     # reverse: the earlier model's end frame -> the path sample adjacent to it
     for rec in bank3.paths:
-        j, i = rec["other_model"], rec["model"]
+        j, i = rec.other_model, rec.model
         frame = _end_in(rec, NAMES[j])
-        portal = [
-            p
-            for p in bank3.portals
-            if p["model"] == j and p["sample"] == frame and p["path"] == rec["id"]
-        ]
-        assert len(portal) == 1 and portal[0]["target_model"] == i
-        start, stop = rec["samples"]
-        adjacent = start if rec["from"] == NAMES[j] else stop - 1
-        assert portal[0]["target_sample"] == adjacent
+        portal = [p for p in bank3.portals
+                  if p.model == j and p.sample == frame and p.path == rec.id]
+        assert len(portal) == 1 and portal[0].target_model == i
+        start, stop = rec.samples
+        adjacent = start if rec.source == NAMES[j] else stop - 1
+        assert portal[0].target_sample == adjacent
         # the adjacent path pose is the one nearest (in joint positions) to the end frame
         path = next(
             p
             for p in transition_paths(actions[i].motion, actions[j].motion)
-            if (p.source == rec["from"] and p.i == rec["i"] and p.j == rec["j"])
+            if (p.source == rec.source and p.i == rec.i and p.j == rec.j)
         )
         dist = np.linalg.norm(
-            (path.positions[1:-1] - path.positions[0 if rec["from"] == NAMES[j] else -1]).reshape(
+            (path.positions[1:-1] - path.positions[0 if rec.source == NAMES[j] else -1]).reshape(
                 len(path) - 2, -1
             ),
             axis=1,
         )
-        assert rec["samples"][0] + int(np.argmin(dist)) == adjacent
+        assert rec.samples[0] + int(np.argmin(dist)) == adjacent
         assert bank3.models[j].portal_target_model[frame] >= 0
 
 
-def _hashes(folder) -> dict[str, str]:
-    return {
-        p.name: hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(folder.iterdir())
-        if p.name != MANIFEST
-    }
+def test_portal_arrays_first_portal_wins_and_bad_portals():
+    x0, x1 = np.arange(6.0).reshape(3, 2), 10 + np.arange(4.0).reshape(2, 2)
+    portals = [Portal(0, 1, 1, 0, 0), Portal(0, 1, 1, 1, 1), Portal(1, 1, 0, 2, 1)]
+    (t0, l0), (t1, l1) = portal_arrays([x0, x1], portals)
+    np.testing.assert_array_equal(t0, [-1, 1, -1])
+    np.testing.assert_array_equal(l0[1], x1[0])  # the first of sample 1's two portals
+    assert np.isnan(l0[[0, 2]]).all()
+    np.testing.assert_array_equal(t1, [-1, 0])
+    np.testing.assert_array_equal(l1[1], x0[2])
+    with pytest.raises(ValueError, match="model"):
+        portal_arrays([x0], [Portal(0, 0, 1, 0, 0)])
+    with pytest.raises(ValueError, match="sample out of range"):
+        portal_arrays([x0, x1], [Portal(0, 0, 1, 2, 0)])
 
 
-def test_save_load_round_trip(bank3, tmp_path):
-    bank3.save(tmp_path / "bank")
-    assert not [p for p in tmp_path.iterdir() if p.name != "bank"]  # no temp folder left
-    loaded = load_bank(tmp_path / "bank", expect_feature_type="volume")
-    assert (loaded.kind, loaded.feature_type, loaded.actions) == (
-        bank3.kind,
-        bank3.feature_type,
-        bank3.actions,
-    )
-    assert loaded.paths == json.loads(json.dumps(bank3.paths)) and loaded.portals == bank3.portals
-    x = torch.as_tensor(np.random.default_rng(0).standard_normal((7, 6)))
-    for a, b in zip(bank3.models, loaded.models):
-        for f in ("dynamics_mean", "variance", "feature_mean", "pose_mean"):
-            np.testing.assert_array_equal(
-                getattr(a.gpdm, f)(x).numpy(), getattr(b.gpdm, f)(x).numpy()
-            )
-        for f in (
-            "sample_action",
-            "sample_frame",
-            "sample_is_synthetic",
-            "sample_path",
-            "sample_path_index",
-            "sample_other_model",
-            "portal_target_model",
-            "portal_target_latent",
-        ):
+_ints = st.integers(-1, 10_000)
+
+
+@given(st.builds(PathRecord, id=_ints, source=st.text(min_size=1), target=st.text(min_size=1),
+                 i=_ints, j=_ints, n_synth=_ints, model=_ints, other_model=_ints,
+                 samples=st.tuples(_ints, _ints), end_in_model=_ints, end_in_other=_ints),
+       st.builds(Portal, _ints, _ints, _ints, _ints, _ints))
+def test_path_and_portal_records_round_trip(rec, portal):
+    assert PathRecord.from_dict(rec.to_dict()) == rec
+    assert Portal.from_dict(portal.to_dict()) == portal
+    assert {"from", "to", "samples"} <= rec.to_dict().keys()  # the manifest's keys
+
+
+def test_bank_to_dict_from_dict_round_trip(bank3):
+    back = ModelBank.from_dict(bank3.to_dict())
+    assert (back.kind, back.feature_type, back.actions, back.settings) == (
+        bank3.kind, bank3.feature_type, bank3.actions, bank3.settings)
+    assert back.paths == bank3.paths and back.portals == bank3.portals
+    for a, b in zip(bank3.models, back.models):
+        for f in ("sample_action", "sample_frame", "sample_is_synthetic", "sample_path",
+                  "sample_path_index", "sample_other_model", "portal_target_model",
+                  "portal_target_latent", "latent"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
-        assert a.gpdm.seq_lengths == b.gpdm.seq_lengths
+        assert a.report == b.report
     f_raw = np.random.default_rng(1).standard_normal((3, DIM))
-    np.testing.assert_array_equal(bank3.normalize(f_raw), loaded.normalize(f_raw))
-    # saving the loaded bank into its own folder rewrites no model file
-    before = {
-        p.name: p.stat().st_mtime_ns for p in (tmp_path / "bank").iterdir() if p.name != MANIFEST
-    }
-    loaded.save(tmp_path / "bank")
-    assert before == {
-        p.name: p.stat().st_mtime_ns for p in (tmp_path / "bank").iterdir() if p.name != MANIFEST
-    }
+    np.testing.assert_array_equal(bank3.normalize(f_raw), back.normalize(f_raw))
 
 
-def test_add_action_trains_only_the_new_model(actions, bank3, tmp_path):
+def test_add_action_trains_only_the_new_model(actions, bank3):
     bank2 = build_bank(
         actions[:2], "independent", path_feature_fn=path_features, gpdm_config=CONFIG
     )
-    folder = tmp_path / "bank"
-    bank2.save(folder)
-    old = _hashes(folder)
-    old_portals = json.loads((folder / MANIFEST).read_text())["portals"]
-
-    loaded = load_bank(folder)
+    before = (list(bank2.paths), list(bank2.portals),
+              [m.portal_target_model.copy() for m in bank2.models])
+    loaded = ModelBank.from_dict(bank2.to_dict())  # as read from a file: no training data
     with pytest.raises(ValueError, match="previous"):
         add_action(loaded, actions[2], path_features)
-    bank = add_action(loaded, actions[2], path_features, previous=actions[:2])
-    bank.save(folder)
-    new = _hashes(folder)
-    assert {k: new[k] for k in old} == old  # L2/L3: the earlier model files are byte-identical
-    assert len(new) == len(old) + 2  # the new model's GPDM and sample files
-
-    man = json.loads((folder / MANIFEST).read_text())
-    assert man["actions"] == list(NAMES) and man["portals"][: len(old_portals)] == old_portals
-    reverse = [p for p in man["portals"][len(old_portals) :] if p["model"] < 2]
-    assert reverse and all(p["target_model"] == 2 for p in reverse)
-    again = load_bank(folder)
-    for p in reverse:  # the untouched models gain portals through the manifest
-        assert again.models[p["model"]].portal_target_model[p["sample"]] >= 0
+    bank = add_action(bank2, actions[2], path_features)  # in memory: no previous needed
+    assert bank.actions == list(NAMES)
+    # L2 / L3: the earlier models are the very same GPDMs and sample arrays
+    for old, new in zip(bank2.models, bank.models):
+        assert new.gpdm is old.gpdm and new.sample_path is old.sample_path
+    # the new paths and the reverse portals onto the earlier models are appended
+    assert bank.portals[: len(bank2.portals)] == bank2.portals
+    reverse = [p for p in bank.portals[len(bank2.portals):] if p.model < 2]
+    assert reverse and all(p.target_model == 2 for p in reverse)
+    for p in reverse:  # the untouched models gain portals
+        assert bank.models[p.model].portal_target_model[p.sample] >= 0
+    # bank2 itself is not modified
+    assert (bank2.paths, bank2.portals) == before[:2]
+    for m, t in zip(bank2.models, before[2]):
+        np.testing.assert_array_equal(m.portal_target_model, t)
     # the new model has the same L2 structure as in the bank built at once
     for f in ("sample_path_index", "sample_other_model", "sample_is_synthetic"):
-        np.testing.assert_array_equal(getattr(again.models[2], f), getattr(bank3.models[2], f))
-    # in-memory chaining needs no previous data
-    assert add_action(bank2, actions[2], path_features).actions == list(NAMES)
+        np.testing.assert_array_equal(getattr(bank.models[2], f), getattr(bank3.models[2], f))
     with pytest.raises(ValueError, match="already"):
         add_action(bank, actions[0], path_features)
 
 
-def test_format_version_and_feature_type_errors(bank3, tmp_path):
-    folder = tmp_path / "bank"
-    bank3.save(folder)
-    with pytest.raises(BankFormatError, match="shape-context"):
-        load_bank(folder, expect_feature_type="shape-context")
-    man = json.loads((folder / MANIFEST).read_text())
-    man["format_version"] = FORMAT_VERSION + 1
-    (folder / MANIFEST).write_text(json.dumps(man))
-    with pytest.raises(BankFormatError, match="format version") as err:
-        load_bank(folder)
-    assert str(folder / MANIFEST) in str(err.value)
-    man["format_version"] = FORMAT_VERSION
-    (folder / MANIFEST).write_text(json.dumps(man))
-    victim = folder / man["models"][1]["gpdm"]
-    victim.write_bytes(victim.read_bytes() + b"x")
-    with pytest.raises(BankFormatError, match="changed") as err:
-        load_bank(folder)
-    assert str(victim) in str(err.value)
-    with pytest.raises(BankFormatError, match="no bank manifest"):
-        load_bank(tmp_path / "nowhere")
+def test_path_options_are_stored_and_reused(actions):
+    options = PathOptions(max_pairs=1)
+    bank = build_bank(actions[:2], "independent", path_feature_fn=path_features,
+                      gpdm_config=CONFIG, path_options=options)
+    expected = transition_paths(actions[1].motion, actions[0].motion, options)
+    assert [r.n_synth for r in bank.paths] == [p.n_synth for p in expected]
+    assert PathOptions.from_dict(bank.settings["path_options"]) == options
+    bigger = add_action(bank, actions[2], path_features)
+    new = [r for r in bigger.paths if r.model == 2]
+    assert len(new) == sum(
+        len(transition_paths(actions[2].motion, actions[j].motion, options)) for j in range(2))
 
 
 def test_unified_and_topological(actions):
@@ -297,3 +248,10 @@ def test_bad_input():
         build_bank([a, a], gpdm_config=CONFIG)
     with pytest.raises(ValueError, match="kind"):
         build_bank([a], kind="switching")
+    with pytest.raises(ValueError, match="spacing"):
+        PathOptions(spacing="cubic")
+    with pytest.raises(ValueError, match="unknown option"):
+        PathOptions.from_dict({"radius": 4, "include_rejected": True})
+    model = build_bank([a], gpdm_config=dataclasses.replace(CONFIG, max_iter=1)).models[0]
+    with pytest.raises(ValueError, match="latent points"):
+        dataclasses.replace(model, sample_frame=model.sample_frame[:-1])

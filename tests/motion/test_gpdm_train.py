@@ -1,7 +1,10 @@
-"""MAP training of the GPDM and the fitted model: dynamics, round trips, float32, determinism."""
+"""MAP training of the GPDM and the fitted model: dynamics, round trips, float32, determinism.
+
+The GPDM file format is tested in tests/tools/test_gpdm_file.py."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -9,7 +12,7 @@ import pytest
 import torch
 
 import hulltrack.motion.gpdm.train as train_mod
-from hulltrack.motion.gpdm import GPDM, GPDMConfig, GPDMFormatError, fit_gpdm
+from hulltrack.motion.gpdm import GPDM, GPDMConfig, fit_gpdm
 from hulltrack.motion.gpdm.objective import DEFAULT_BOUNDS, HyperParams
 
 
@@ -125,31 +128,26 @@ def test_dynamics_inputs_skip_each_sequence_last_frame(feature_model):
     assert torch.allclose(model.latent_spread(), model.X.std(0, unbiased=False))
 
 
-def test_save_load_round_trip_gives_identical_predictions(feature_model, tmp_path):
+def test_to_dict_from_dict_round_trip(feature_model):
     model = feature_model[0]
-    path = model.save(tmp_path / "walk.gpdm")
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["walk.gpdm"]  # no temp file left
-    back = GPDM.load(path)
+    state = model.to_dict()
+    back = GPDM.from_dict(state).to_dict()
+    assert back.keys() == state.keys()
+    for k, v in state.items():  # no factor is recomputed: the same tensors come back
+        assert torch.equal(back[k], v) if isinstance(v, torch.Tensor) else back[k] == v, k
     x = model.X[::3] + 0.05
-    for name in ("dynamics_mean", "variance", "feature_mean", "pose_mean"):
-        assert torch.equal(getattr(model, name)(x), getattr(back, name)(x)), name
-    assert back.seq_lengths == model.seq_lengths and torch.equal(back.X, model.X)
-    assert back.dynamics_noise() == model.dynamics_noise()
-    assert back.report["iterations"] == model.report["iterations"]
+    assert torch.equal(GPDM.from_dict(state).variance(x), model.variance(x))
+    d = model.to_dict()
+    del d["dyn_chol"]
+    with pytest.raises(KeyError, match="dyn_chol"):
+        GPDM.from_dict(d)
 
 
-def test_load_refuses_another_version_or_format(feature_model, tmp_path):
-    d = feature_model[0].to_dict()
-    d["version"] = 99
-    torch.save(d, tmp_path / "future.gpdm")
-    with pytest.raises(GPDMFormatError, match="version 99"):
-        GPDM.load(tmp_path / "future.gpdm")
-    torch.save({"format": "something else"}, tmp_path / "other.gpdm")
-    with pytest.raises(GPDMFormatError, match="not a hulltrack GPDM"):
-        GPDM.load(tmp_path / "other.gpdm")
-    (tmp_path / "junk.gpdm").write_bytes(b"not a torch file")
-    with pytest.raises(GPDMFormatError):
-        GPDM.load(tmp_path / "junk.gpdm")
+def test_config_to_dict_from_dict_round_trip():
+    cfg = GPDMConfig(max_iter=7, init_dyn=(2.0, 1.0, 0.5, 0.1), bounds={"log_noise": (-9.0, 1.0)})
+    as_json = json.loads(json.dumps(cfg.to_dict()))  # tuples become lists in a file
+    assert GPDMConfig.from_dict(as_json) == cfg == GPDMConfig.from_dict(cfg.to_dict())
+    assert GPDMConfig.from_dict({"max_iter": 7, "retired_option": 1}) == GPDMConfig(max_iter=7)
 
 
 def test_float32_predictor_agrees_with_float64(feature_model):

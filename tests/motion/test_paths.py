@@ -10,6 +10,7 @@ from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation, Slerp
 
 from hulltrack.motion.paths import (
+    PathOptions,
     TransitionPath,
     _SlerpPath,
     find_end_points,
@@ -18,9 +19,10 @@ from hulltrack.motion.paths import (
     synthesize_path,
     theta2,
     transition_paths,
+    world_path_joints,
 )
 from hulltrack.motion.procedural import procedural_motion
-from hulltrack.motion.skeleton import N_JOINTS, Motion, forward_kinematics, heading
+from hulltrack.motion.skeleton import BONES, N_JOINTS, Motion, forward_kinematics, remove_heading
 
 
 @pytest.fixture(scope="module")
@@ -39,14 +41,6 @@ def _theta2_reference(y: np.ndarray) -> np.ndarray:
                                             * np.linalg.norm(y[:-1], axis=1))
     th = np.arccos(np.clip(cos, -1, 1))
     return (th[2:] - th[1:-1]) - (th[1:-1] - th[:-2])
-
-
-def _heading_free(poses: np.ndarray) -> np.ndarray:
-    yaw = heading(poses)
-    out = poses.copy()
-    out[:, :3] = (Rotation.from_euler("z", -yaw[:, None]) * Rotation.from_rotvec(poses[:, :3])
-                  ).as_rotvec()
-    return out
 
 
 # ---------------------------------------------------------------------------- pose vectors
@@ -143,7 +137,7 @@ def _check_path(p: TransitionPath, a: Motion, b: Motion) -> None:
     assert len(p.poses) == len(p.positions) == p.n_synth + 2
     np.testing.assert_allclose(p.positions[0], pa[p.i], atol=1e-12)
     np.testing.assert_allclose(p.positions[-1], pb[p.j], atol=1e-12)
-    ends = _heading_free(np.stack([a.poses[p.i], b.poses[p.j]]))
+    ends = remove_heading(np.stack([a.poses[p.i], b.poses[p.j]]))
     np.testing.assert_allclose(forward_kinematics(skel, p.poses[[0, -1]]),
                                forward_kinematics(skel, ends), atol=1e-12)
     np.testing.assert_allclose(p.root_height[[0, -1]], [a.root[p.i, 2], b.root[p.j, 2]])
@@ -205,15 +199,15 @@ def test_rejected_paths_move_end_points_apart(clips):
     assert not p.accepted
     assert p.shifts == 3 and (p.i, p.j) == (i - 3, j + 3)
     assert np.abs(p.theta2_path).max() > p.theta2_max
-    kept = transition_paths(a, b, spacing="equal", max_shift=3, max_pairs=1)
+    literal = PathOptions(spacing="equal", max_shift=3, max_pairs=1)
+    kept = transition_paths(a, b, literal)
     assert not any(q.source == "walk" and (q.i0, q.j0) == (i, j) for q in kept)
-    assert len(transition_paths(a, b, spacing="equal", max_shift=3, max_pairs=1,
-                                include_rejected=True)) == 2
+    assert len(transition_paths(a, b, literal, include_rejected=True)) == 2
 
 
 def test_transition_paths_both_directions(clips):
     a, b = clips["walk"], clips["jog"]
-    paths = transition_paths(a, b, max_pairs=3)
+    paths = transition_paths(a, b, PathOptions(max_pairs=3))
     pairs = find_end_points(pose_frame_positions(a), pose_frame_positions(b, a.skeleton),
                             max_pairs=3)
     assert len(paths) == 2 * len(pairs)        # every ramp path of this pair is accepted
@@ -234,6 +228,45 @@ def test_walk_jog_needs_more_frames_than_two_walks(clips):
     assert np.mean(np.array(n_wj) >= 2) > np.mean(np.array(n_ww) >= 2)
 
 
+def test_path_options_defaults_are_the_functions_defaults():
+    """PathOptions() is transition_paths without options: the same defaults as the two
+    functions it configures (a default changed in one place only fails here)."""
+    import inspect
+
+    opts = PathOptions()
+    for fn, kwargs in ((find_end_points, opts.end_point_kwargs()),
+                       (synthesize_path, opts.synthesis_kwargs())):
+        params = inspect.signature(fn).parameters
+        assert kwargs == {k: params[k].default for k in kwargs}, fn.__name__
+    assert PathOptions.from_dict(opts.to_dict()) == opts
+    assert PathOptions.from_dict({}) == opts
+
+
+def test_world_path_joints_meet_the_end_frames_in_the_world(clips):
+    """Rows 0 and K-1 are the end frames where they stand (heading and root put back); the
+    rows in between keep the skeleton's bone lengths."""
+    a = clips["walk"]
+    b = Motion(clips["jog"].skeleton, remove_heading(clips["jog"].poses, yaw=-2.5),
+               clips["jog"].root + [3.0, -1.0, 0.0], clips["jog"].fps, "jog")  # turned, moved
+    for p in transition_paths(a, b, PathOptions(max_pairs=2)):
+        src, dst = (a, b) if p.source == "walk" else (b, a)
+        joints = world_path_joints(src, p.i, dst, p.j, p.poses, p.u)
+        assert joints.shape == (len(p), N_JOINTS, 3)
+        np.testing.assert_allclose(joints[0], src.positions()[p.i], atol=1e-9)
+        # on the source's skeleton (the path's): the target's end pose at its world place
+        end = forward_kinematics(src.skeleton, dst.poses[p.j], dst.root[p.j])
+        np.testing.assert_allclose(joints[-1], end, atol=1e-9)
+        parents, children = np.array(BONES).T
+        np.testing.assert_allclose(
+            np.linalg.norm(joints[:, children] - joints[:, parents], axis=-1),
+            np.broadcast_to(src.skeleton.bone_lengths()[children], (len(p), len(children))),
+            atol=1e-9)
+        # the root moves along the straight line between the end roots
+        s = p.u[:, None]
+        np.testing.assert_allclose(joints[:, 0], (1 - s) * src.root[p.i] + s * dst.root[p.j]
+                                   + src.skeleton.offsets[0], atol=1e-9)
+
+
 def test_bad_input(clips):
     a, b = clips["walk"], clips["jog"]
     with pytest.raises(ValueError, match="end points .*need"):
@@ -246,6 +279,8 @@ def test_bad_input(clips):
         find_end_points(np.zeros((10, 51)), np.zeros((10, 17, 3)))
     with pytest.raises(ValueError, match="unknown rule"):
         find_end_points(pose_frame_positions(a), pose_frame_positions(b), rule="magic")
+    with pytest.raises(ValueError, match="unknown rule"):
+        PathOptions(rule="magic")
 
 
 # ------------------------------------------------------------------------------- real data
@@ -266,8 +301,8 @@ def cmu35(request):
 @pytest.mark.parametrize("spacing", ["ramp", "equal"])
 def test_cmu35_walk_jog_needs_more_frames_than_walk_walk(cmu35, spacing):
     walk, walk2, jog = cmu35
-    wj = transition_paths(walk, jog, spacing=spacing)
-    ww = transition_paths(walk, walk2, spacing=spacing)
+    wj = transition_paths(walk, jog, PathOptions(spacing=spacing))
+    ww = transition_paths(walk, walk2, PathOptions(spacing=spacing))
     assert wj and ww
     for p in wj[:4]:  # walk -> jog, then jog -> walk
         src, dst = (jog, walk) if p.source == "jog" else (walk, jog)
