@@ -38,6 +38,7 @@ from hulltrack.motion.bank import ActionData, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
 from hulltrack.motion.paths import pose_frame_positions
 from hulltrack.motion.procedural import procedural_motion
+from hulltrack.tracker.threads import torch_threads
 
 ORDER = ("walk", "jog", "slow_walk", "fast_walk", "stride", "stop_and_start")
 FEATURE_DIM = 1152
@@ -88,7 +89,13 @@ def main() -> None:
         help="iteration cap of the single full action model (0: skip it)",
     )
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    with torch_threads(args.threads):
+        result = run(args)
+    print(json.dumps(result))
+
+
+def run(args: argparse.Namespace) -> dict:
+    """The bench of ``main``'s arguments; returns its JSON object."""
     sizes = [int(s) for s in args.sizes.split(",")]
     if max(sizes) > len(ORDER):
         raise SystemExit(f"at most {len(ORDER)} actions")
@@ -182,7 +189,7 @@ def main() -> None:
         "target_ratio_6_actions": 10.0,
         "ratio_6_actions": None if six is None else six["ratio_unified_over_independent"],
     }
-    print(json.dumps(result))
+    return result
 
 
 if __name__ == "__main__":

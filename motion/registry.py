@@ -8,7 +8,7 @@ computes the features and needs none of them.
 
 from __future__ import annotations
 
-__all__ = ["BANK_KINDS", "FEATURE_TYPES", "METHOD_BANK_KIND", "METHODS"]
+__all__ = ["BANK_KINDS", "FEATURE_TYPES", "METHODS", "METHOD_BANK_KIND"]
 
 FEATURE_TYPES: tuple[str, ...] = ("volume", "shape-context")
 """Sec. 5.1: the cylindrical volume descriptor of the hull, and shape contexts of one view."""

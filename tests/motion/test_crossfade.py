@@ -6,6 +6,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from hulltrack.motion.crossfade import (
     crossfade,
@@ -111,10 +113,17 @@ def test_bone_lengths_are_the_first_skeletons(clips):
             np.testing.assert_allclose(d, lengths[j], atol=1e-9)
 
 
+@given(st.integers(1, 120))
+def test_window_weights_rise_inside_zero_one_symmetrically(tf):
+    w = smoothstep_weights(tf)
+    assert len(w) == tf and np.all(np.diff(w) > 0)
+    assert 0 < w[0] and w[-1] < 1  # never exactly one clip
+    np.testing.assert_allclose(w + w[::-1], 1.0, atol=1e-12)
+
+
 def test_window_weights_and_midpoint(clips):
     w = smoothstep_weights(TF)
-    assert np.all(np.diff(w) > 0) and 0 < w[0] < 0.05 and 0.95 < w[-1] < 1
-    np.testing.assert_allclose(w + w[::-1], 1.0)
+    assert 0 < w[0] < 0.05 and 0.95 < w[-1] < 1
     # the middle window frame is the slerp halfway between the two aligned clips' frames
     a, b = clips[0], clips[1]
     out = crossfade([a, b], TF)
@@ -163,6 +172,7 @@ def test_real_subject_clips(shared_data):
     jog = jog.slice(phase_offset(walk, jog, TF), len(jog))
     out = crossfade([walk, jog], TF, labels=["walk", "jog"])
     assert len(out) == len(walk) + len(jog) - TF
-    assert _max_step(out) <= max(_max_step(walk), _max_step(jog))
+    # equal up to rounding where the largest step lies inside a clip: with a tolerance
+    assert _max_step(out) <= max(_max_step(walk), _max_step(jog)) * (1 + 1e-9)
     np.testing.assert_allclose(forward_kinematics(out.skeleton, out.poses[:1]),
                                forward_kinematics(walk.skeleton, walk.poses[:1]))

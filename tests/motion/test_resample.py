@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from hulltrack.motion.resample import continuous_rotvecs, nearest_indices, resample
@@ -39,16 +42,25 @@ def test_120_to_30_keeps_every_4th_frame(omega):
     np.testing.assert_allclose(r.root, m.root[::4], atol=1e-12)
 
 
-def test_slerp_is_exact_for_constant_angular_velocity(omega):
-    """Slerp follows a constant rotation about a fixed axis exactly, at any new rate."""
-    m = _uniform_motion(61, 60.0, 0.3 * omega)
-    r = resample(m, 25.0)
-    t = np.arange(len(r)) / 25.0
-    assert len(r) == 26  # 0 .. 1.0 s
-    expect = Rotation.from_rotvec((0.3 * omega[None] * t[:, None, None]).reshape(-1, 3))
+@given(arrays(np.float64, (N_JOINTS, 3), elements=st.floats(-3.0, 3.0)),
+       st.integers(2, 40), st.floats(20.0, 120.0), st.floats(10.0, 100.0))
+def test_slerp_is_exact_for_constant_angular_velocity(omega, n, src_fps, fps):
+    """Slerp follows a constant rotation about a fixed axis exactly, at any new rate (each
+    source step turns less than pi: at most 5.2 rad/s at 20 fps)."""
+    m = _uniform_motion(n, src_fps, omega)
+    r = resample(m, fps)
+    t = np.arange(len(r)) / fps
+    duration = (n - 1) / src_fps
+    assert t[-1] <= duration + 1e-6 and duration - t[-1] < 1.0 / fps + 1e-6  # frame count
+    expect = Rotation.from_rotvec((omega[None] * t[:, None, None]).reshape(-1, 3))
     got = Rotation.from_rotvec(r.poses.reshape(-1, 3))
     assert (got.inv() * expect).magnitude().max() < 1e-9
-    np.testing.assert_allclose(r.root[:, 0], 1.5 * t, atol=1e-12)
+    np.testing.assert_allclose(r.root[:, 0], 1.5 * np.minimum(t, duration), atol=1e-12)
+
+
+def test_slerp_frame_count_example(omega):
+    m = _uniform_motion(61, 60.0, 0.3 * omega)
+    assert len(resample(m, 25.0)) == 26  # 0 .. 1.0 s
 
 
 def test_gaps_are_interpolated_across(omega):
@@ -101,10 +113,18 @@ def test_continuous_rotvecs_through_the_wrap():
     assert np.abs(np.diff(plain, axis=0)).max() > 3.0  # what it avoids
 
 
-def test_continuous_rotvecs_keeps_shapes_and_rotations():
-    r = Rotation.random(60, rng=2)
-    rv = continuous_rotvecs(r.as_rotvec().reshape(6, 10, 3))
-    assert rv.shape == (6, 10, 3)
-    back = Rotation.from_rotvec(rv.reshape(-1, 3))
-    assert (back.inv() * r).magnitude().max() < 1e-9
-    assert np.all(np.linalg.norm(rv[0], axis=-1) <= np.pi + 1e-12)
+QUATS = arrays(np.float64, st.tuples(st.integers(1, 8), st.integers(1, 4), st.just(4)),
+               elements=st.floats(-1.0, 1.0)).filter(
+    lambda q: np.linalg.norm(q, axis=-1).min() > 0.1)
+"""(T, K, 4) quaternions of any rotations (not normalized)."""
+
+
+@given(QUATS)
+def test_continuous_rotvecs_keeps_shapes_and_rotations(q):
+    r = Rotation.from_quat(q.reshape(-1, 4))
+    for given_as in (r.as_rotvec().reshape(*q.shape[:-1], 3), q):
+        rv = continuous_rotvecs(given_as)
+        assert rv.shape == (*q.shape[:-1], 3)
+        back = Rotation.from_rotvec(rv.reshape(-1, 3))
+        assert (back.inv() * r).magnitude().max() < 1e-9
+        assert np.all(np.linalg.norm(rv[0], axis=-1) <= np.pi + 1e-12)

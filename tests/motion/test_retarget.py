@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from hulltrack.motion.asf_amc import read_amc, read_asf
@@ -30,33 +33,60 @@ from hulltrack.motion.skeleton import (
 J = JOINT_INDEX
 
 
-def test_batched_kabsch_matches_scipy():
-    rng = np.random.default_rng(0)
-    a = rng.normal(size=(3, 3))
-    truth = Rotation.random(20, rng=1)
-    b = np.stack([truth.apply(a[i]) for i in range(3)], axis=1)  # (20, 3, 3)
-    b += 0.05 * rng.normal(size=b.shape)
+_unit_box = st.floats(-1.0, 1.0)
+
+
+@st.composite
+def kabsch_problems(draw):
+    """Three well-spread directions a (second singular value > 0.5), a rotation, and the
+    rotated directions with noise, for T frames."""
+    a = draw(arrays(np.float64, (3, 3), elements=st.floats(-2.0, 2.0)).filter(
+        lambda m: np.linalg.svd(m, compute_uv=False)[1] > 0.5))
+    t = draw(st.integers(1, 6))
+    q = draw(arrays(np.float64, (t, 4), elements=_unit_box).filter(
+        lambda q: np.linalg.norm(q, axis=1).min() > 0.1))
+    noise = draw(arrays(np.float64, (t, 3, 3), elements=st.floats(-0.05, 0.05)))
+    truth = Rotation.from_quat(q)
+    b = np.stack([truth.apply(a[i]) for i in range(3)], axis=1) + noise  # (T, 3, 3)
+    return a, b
+
+
+@given(kabsch_problems())
+def test_batched_kabsch_matches_scipy(problem):
+    a, b = problem
     got = _kabsch(a, b)
-    for t in range(20):
+    for t in range(len(b)):  # scipy solves one frame at a time
         ref, _ = Rotation.align_vectors(b[t], a)
         np.testing.assert_allclose(got[t], ref.as_matrix(), atol=1e-9)
     np.testing.assert_allclose(np.linalg.det(got), 1.0)
 
 
-def test_batched_swing_matches_scipy():
-    rng = np.random.default_rng(1)
-    a = np.array([0.0, 0.3, -1.0])
-    b = rng.normal(size=(30, 3))
-    b[0] = -2 * a  # opposite: any perpendicular axis, angle pi
-    b[1] = 3 * a  # same direction: identity
-    rv = _swing(a, b)
-    r = Rotation.from_rotvec(rv)
+_direction = arrays(np.float64, 3, elements=st.floats(-3.0, 3.0)).filter(
+    lambda v: np.linalg.norm(v) > 0.1)
+
+
+@given(_direction, arrays(np.float64, st.tuples(st.integers(1, 8), st.just(3)),
+                          elements=st.floats(-3.0, 3.0)).filter(
+    lambda b: np.linalg.norm(b, axis=1).min() > 0.1))
+def test_batched_swing_matches_scipy(a, b):
     an = a / np.linalg.norm(a)
-    np.testing.assert_allclose(r.apply(an), b / np.linalg.norm(b, axis=1, keepdims=True),
-                               atol=1e-12)
-    for t in range(2, 30):
+    bn = b / np.linalg.norm(b, axis=1, keepdims=True)
+    rv = _swing(a, b)
+    np.testing.assert_allclose(Rotation.from_rotvec(rv).apply(an), bn, atol=1e-9)
+    # the shortest arc: its angle is the angle between the directions
+    np.testing.assert_allclose(np.linalg.norm(rv, axis=1), np.arccos(np.clip(bn @ an, -1, 1)),
+                               atol=1e-6)
+    for t in np.flatnonzero(bn @ an > -0.999):  # scipy's axis is ambiguous near opposite
         ref, _ = Rotation.align_vectors(b[t][None], a[None])
-        np.testing.assert_allclose(rv[t], ref.as_rotvec(), atol=1e-9)
+        np.testing.assert_allclose(rv[t], ref.as_rotvec(), atol=1e-7)
+
+
+def test_swing_of_equal_and_opposite_directions():
+    a = np.array([0.0, 0.3, -1.0])
+    b = np.stack([-2 * a, 3 * a])  # opposite: any perpendicular axis, angle pi; same: identity
+    rv = _swing(a, b)
+    an = a / np.linalg.norm(a)
+    np.testing.assert_allclose(Rotation.from_rotvec(rv).apply(an), [-an, an], atol=1e-12)
     assert np.linalg.norm(rv[1]) == 0.0 and np.linalg.norm(rv[0]) == pytest.approx(np.pi)
 
 
