@@ -40,7 +40,7 @@ from hulltrack.motion.procedural import GAITS, procedural_motion, procedural_seq
 from hulltrack.motion.skeleton import forward_kinematics
 from hulltrack.tracker import MultiModelFilter, TrackerConfig
 from hulltrack.tracker.likelihood import observation_ok
-from hulltrack.tracker.threads import torch_threads
+from hulltrack.motion.threads import torch_threads
 
 
 def stand_in_bank(actions, frames: int, iters: int, feature_dim: int, seed: int = 0,

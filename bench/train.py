@@ -38,7 +38,7 @@ from hulltrack.motion.bank import ActionData, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
 from hulltrack.motion.paths import pose_frame_positions
 from hulltrack.motion.procedural import procedural_motion
-from hulltrack.tracker.threads import torch_threads
+from hulltrack.motion.threads import torch_threads
 
 ORDER = ("walk", "jog", "slow_walk", "fast_walk", "stride", "stop_and_start")
 FEATURE_DIM = 1152

@@ -73,7 +73,7 @@ from hulltrack.tracker.policies import policies_for
 from hulltrack.tracker.protocols import BankLike
 from hulltrack.tracker.result import FrameEstimate, TrackResult
 from hulltrack.tracker.state_space import BankStateSpace
-from hulltrack.tracker.threads import torch_threads
+from hulltrack.motion.threads import torch_threads
 
 __all__ = ["MultiModelFilter", "track"]
 

@@ -47,6 +47,7 @@ from hulltrack.motion.gpdm.objective import (
     effective_dims,
     objective_terms,
 )
+from hulltrack.motion.threads import torch_threads
 
 Tensor = torch.Tensor
 ProgressFn = Callable[[int, int, float], None]
@@ -272,13 +273,10 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         hp = HyperParams.from_vector(box.constrain(rawt), has_f)
         return objective_terms(latents(Zt), hp, data, settings)
 
-    old_threads = torch.get_num_threads()
-    if config.num_threads is not None:
-        torch.set_num_threads(config.num_threads)
-    stopped = "max_iter"
-    n_eval = 0
-    best: dict[str, Any] = {"loss": math.inf, "Z": Z.detach().clone(), "raw": raw.detach().clone()}
-    try:
+    with torch_threads(config.num_threads):
+        stopped = "max_iter"
+        n_eval = 0
+        best: dict[str, Any] = {"loss": math.inf, "Z": Z.detach().clone(), "raw": raw.detach().clone()}
         with torch.no_grad():
             try:
                 initial = float(evaluate(Z, raw)["total"])
@@ -336,9 +334,6 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
             terms = {k: float(v) for k, v in evaluate(Z, raw).items()}
             X = latents(Z).detach().clone()
             hyper = HyperParams.from_vector(box.constrain(raw).detach().clone(), has_f)
-    finally:
-        if config.num_threads is not None:
-            torch.set_num_threads(old_threads)
 
     cfg = asdict(config)
     report: dict[str, Any] = {

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from hulltrack.tracker import TrackerConfig, track
-from hulltrack.tracker.threads import torch_threads
+from hulltrack.motion.threads import torch_threads
 from tests.tracker.fakes import N_FAKE, fake_bank, fake_sequence
 
 

@@ -40,7 +40,7 @@ from hulltrack.tools.experiment.sources import MotionSource
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
-from hulltrack.tracker.threads import torch_threads
+from hulltrack.motion.threads import torch_threads
 
 __all__ = ["DEFAULT_DATA", "run_experiment"]
 
