@@ -16,6 +16,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from hulltrack.motion import registry
+from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
+from hulltrack.tools.subjects import SUBJECTS
+
 
 def _size(text: str) -> tuple[int, int]:
     try:
@@ -33,21 +37,25 @@ def _frames(text: str) -> slice:
         raise argparse.ArgumentTypeError(f"frames must be A:B, got {text!r}") from exc
 
 
-def _recon_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--voxel", type=float, default=0.015, help="voxel edge in metres (0.015)")
-    p.add_argument("--backend", choices=("fast", "open3d"), default="fast",
-                   help="fast: vectorized centre-projection hull; open3d: VoxelGrid.carve_silhouette")
-    p.add_argument("--tolerance", type=int, default=0,
-                   help="a voxel survives when at most k views see it as background (0)")
-    p.add_argument("--use-color", action="store_true",
-                   help="add the colour cue to background subtraction")
+def _recon_args(p: argparse.ArgumentParser, of_bank: bool = False) -> None:
+    """The reconstruction settings; ``of_bank``: for a command that uses the bank's own (the
+    options then default to None, and a value given must equal the bank's)."""
+    d = DEFAULT_RECON
+    note = "; default and only allowed value: the bank's" if of_bank else ""
 
+    def default(value):
+        return None if of_bank else value
 
-def _recon_settings(args):
-    from hulltrack.tools.pipeline import ReconSettings
-
-    return ReconSettings(voxel=args.voxel, backend=args.backend, tolerance=args.tolerance,
-                         use_color=args.use_color)
+    p.add_argument("--voxel", type=float, default=default(d.voxel),
+                   help=f"voxel edge in metres ({d.voxel}{note})")
+    p.add_argument("--backend", choices=BACKENDS, default=default(d.backend),
+                   help="fast: vectorized centre-projection hull; open3d: "
+                        f"VoxelGrid.carve_silhouette ({d.backend}{note})")
+    p.add_argument("--tolerance", type=int, default=default(d.tolerance),
+                   help=f"a voxel survives when at most k views see it as background "
+                        f"({d.tolerance}{note})")
+    p.add_argument("--use-color", action="store_true", default=default(d.use_color),
+                   help=f"add the colour cue to background subtraction (off{note})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=_frames, help="frame range A:B of the motion")
     p.add_argument("--frames-per-action", type=int, default=90,
                    help="frames of each procedural action (90)")
-    p.add_argument("--body", choices=("training", "test"), default="training",
+    p.add_argument("--body", choices=tuple(SUBJECTS), default="training",
                    help="procedural body proportions (training or test subject)")
     p.add_argument("--placement", choices=("treadmill", "world"), default="treadmill",
                    help="treadmill: horizontal translation and mean heading removed")
@@ -88,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("describe", help="per-frame features of a capture")
     p.add_argument("capture", type=Path)
-    p.add_argument("--feature", choices=("volume", "shape-context"), default="volume")
+    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
     p.add_argument("--camera", help="view of the shape contexts (first camera)")
     _recon_args(p)
     p.add_argument("--force", action="store_true")
@@ -99,9 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an action and a training capture of it; repeat for every action (and for "
                         "several clips of one action)")
     p.add_argument("--out", type=Path, required=True, help="bank directory")
-    p.add_argument("--kind", choices=("independent", "unified", "topological"),
-                   default="independent")
-    p.add_argument("--feature", choices=("volume", "shape-context"), default="volume")
+    p.add_argument("--kind", choices=registry.BANK_KINDS, default="independent")
+    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
     p.add_argument("--add", action="store_true",
                    help="add the --action(s) to the existing bank --out (trains only them)")
     p.add_argument("--iters", type=int, default=None, help="L-BFGS iterations per model")
@@ -112,11 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("track", help="track the pose through a capture with a bank")
     p.add_argument("capture", type=Path)
     p.add_argument("--bank", type=Path, required=True)
-    p.add_argument("--method", choices=("M1", "M2", "M3", "M4", "M5"), default="M5")
+    p.add_argument("--method", choices=registry.METHODS, default="M5")
     p.add_argument("--particles", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, help="track file (default: in the capture)")
-    _recon_args(p)
+    _recon_args(p, of_bank=True)
     p.add_argument("--rrd", type=Path)
 
     p = sub.add_parser("evaluate", help="errors of a track against the capture's mocap")
@@ -140,10 +147,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # imported once the arguments parse: the stages pull in torch, Open3D and rerun (seconds),
+    # which ``--help`` and a usage error need not wait for
     from hulltrack.tools import commands
 
     try:
-        return int(getattr(commands, "cmd_" + args.command.replace("-", "_"))(args) or 0)
+        return int(commands.COMMANDS[args.command](args) or 0)
     except (ValueError, FileNotFoundError, KeyError) as exc:
         print(f"hulltrack {args.command}: error: {exc}", file=sys.stderr)
         return 2

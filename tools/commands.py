@@ -1,17 +1,44 @@
-"""The bodies of the ``hulltrack`` subcommands (argument parsing is in tools/cli.py)."""
+"""The bodies of the ``hulltrack`` subcommands (the parser is tools/cli.py, which calls
+``COMMANDS[name](args)``); each reads its parsed arguments, calls the pipeline and prints."""
 
 from __future__ import annotations
 
+import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from hulltrack.motion.mocap import load_mocap
+from hulltrack.motion.procedural import ACTIONS, procedural_sequence
+from hulltrack.recon.camera import ring_rig
+from hulltrack.tools import pipeline
+from hulltrack.tools.demo import run_demo
+from hulltrack.tools.experiment import run_experiment
+from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.recon_settings import ReconSettings
+from hulltrack.tools.recordings import log_capture
+from hulltrack.tools.studio.synth import synthesize_capture
+from hulltrack.tools.subjects import body_params
 
-def _motion_from_args(args):
+__all__ = ["COMMANDS"]
+
+_RECON_OPTIONS = ("voxel", "backend", "tolerance", "use_color")
+
+
+def _recon_settings(args: argparse.Namespace) -> ReconSettings:
+    return ReconSettings(**{k: getattr(args, k) for k in _RECON_OPTIONS})
+
+
+def _recon_asked(args: argparse.Namespace) -> dict:
+    """The reconstruction options given on the command line (those of ``track`` default to
+    None: the bank's)."""
+    return {k: getattr(args, k) for k in _RECON_OPTIONS if getattr(args, k) is not None}
+
+
+def _motion_from_args(args: argparse.Namespace):
     """The Motion a ``synth`` call asks for: a mocap file or procedural actions."""
-    from hulltrack.motion.mocap import load_mocap
-
     if args.bvh is not None:
         motion = load_mocap(args.bvh, fps=args.fps)
     elif args.amc is not None:
@@ -19,8 +46,6 @@ def _motion_from_args(args):
             raise ValueError("--amc needs --asf (the skeleton file)")
         motion = load_mocap(args.amc, asf=args.asf, fps=args.fps)
     else:
-        from hulltrack.motion.procedural import ACTIONS, procedural_sequence
-
         actions = [a.strip() for a in args.motion.split(",") if a.strip()]
         unknown = [a for a in actions if a not in ACTIONS]
         if unknown:
@@ -35,28 +60,12 @@ def _motion_from_args(args):
     return motion
 
 
-def body_params(which: str):
-    """The procedural training subject, or the test subject with other proportions."""
-    from hulltrack.motion.procedural import BodyParams
-
-    if which == "training":
-        return BodyParams()
-    return BodyParams(height=1.62, leg_ratio=0.50, shoulder_width=0.33, hip_width=0.23,
-                      name="test subject")
-
-
-def cmd_synth(args) -> int:
-    from hulltrack.recon.camera import ring_rig
-    from hulltrack.tools.studio.synth import synthesize_capture
-
+def cmd_synth(args: argparse.Namespace) -> int:
     motion = _motion_from_args(args)
     cameras = ring_rig(n=args.cameras, size=args.size)
     out = synthesize_capture(motion, args.out, cameras=cameras, size=args.size, fps=args.fps,
                              seed=args.seed, placement=args.placement)
     if args.rrd is not None:
-        from hulltrack.tools.io.capture import Capture
-        from hulltrack.tools.pipeline import log_capture
-
         log_capture(Capture.open(out), args.rrd)
         print(f"wrote {args.rrd}")
     print(f"wrote capture {out}: {len(motion)} frames, {len(cameras)} cameras at "
@@ -64,14 +73,10 @@ def cmd_synth(args) -> int:
     return 0
 
 
-def cmd_reconstruct(args) -> int:
-    from hulltrack.tools.io.capture import Capture
-    from hulltrack.tools.cli import _recon_settings
-    from hulltrack.tools.pipeline import reconstruct
-
+def cmd_reconstruct(args: argparse.Namespace) -> int:
     cap = Capture.open(args.capture)
-    hulls = reconstruct(cap, _recon_settings(args), rrd=args.rrd,
-                        skip_bad_frames=args.skip_bad_frames, force=args.force)
+    hulls = pipeline.reconstruct(cap, _recon_settings(args), rrd=args.rrd,
+                                 skip_bad_frames=args.skip_bad_frames, force=args.force)
     counts = np.array([len(b) for b in hulls.body])
     print(f"{len(hulls)} hulls, voxel {hulls.voxel * 1000:.0f} mm, grid {hulls.shape}; "
           f"occupied voxels per frame: median {int(np.median(counts)) if len(counts) else 0}")
@@ -84,50 +89,44 @@ def cmd_reconstruct(args) -> int:
     return 0
 
 
-def cmd_describe(args) -> int:
-    from hulltrack.tools.io.capture import Capture
-    from hulltrack.tools.cli import _recon_settings
-    from hulltrack.tools.pipeline import describe
-
+def cmd_describe(args: argparse.Namespace) -> int:
     cap = Capture.open(args.capture)
-    fs, _ = describe(cap, _recon_settings(args), feature=args.feature, camera=args.camera,
-                     rrd=args.rrd, force=args.force)
+    fs, _ = pipeline.describe(cap, _recon_settings(args), feature=args.feature,
+                              camera=args.camera, rrd=args.rrd, force=args.force)
     shape = fs.values.shape if fs.values is not None else fs.contexts.shape
     print(f"{args.feature} features of {cap.n_frames} frames: {shape}")
     return 0
 
 
-def cmd_train(args) -> int:
-    from hulltrack.tools.cli import _recon_settings
-    from hulltrack.tools.pipeline import train
-
-    actions = {}
+def cmd_train(args: argparse.Namespace) -> int:
+    actions: dict[str, list[Path]] = {}
     for spec in args.action:
         if "=" not in spec:
             raise ValueError(f"--action takes NAME=CAPTURE, got {spec!r}")
         name, path = spec.split("=", 1)
         actions.setdefault(name, []).append(Path(path))  # repeated: one capture per clip
-    bank = train(actions, args.out, kind=args.kind, feature=args.feature,
-                 recon=_recon_settings(args), add=args.add, iters=args.iters, seed=args.seed,
-                 rrd=args.rrd)
+    bank = pipeline.train(actions, args.out, kind=args.kind, feature=args.feature,
+                          recon=_recon_settings(args), add=args.add, iters=args.iters,
+                          seed=args.seed, rrd=args.rrd)
     print(f"wrote bank {args.out}: {bank.kind}, {bank.feature_type}, actions {list(bank.actions)}")
     return 0
 
 
-def cmd_track(args) -> int:
-    from hulltrack.tools.cli import _recon_settings
-    from hulltrack.tools.pipeline import track
-
-    out = track(args.capture, args.bank, method=args.method, particles=args.particles,
-                seed=args.seed, recon=_recon_settings(args), out=args.out, rrd=args.rrd)
+def cmd_track(args: argparse.Namespace) -> int:
+    out = args.out or pipeline.default_track_path(args.capture, args.bank, args.method,
+                                                  args.particles, args.seed)
+    result = pipeline.track(args.capture, args.bank, method=args.method,
+                            particles=args.particles, seed=args.seed,
+                            recon=_recon_asked(args) or None, out=out, rrd=args.rrd)
+    note = pipeline.respread_message(result)
+    if note:
+        print(note)
     print(f"wrote track {out}")
     return 0
 
 
-def cmd_evaluate(args) -> int:
-    from hulltrack.tools.pipeline import evaluate
-
-    report = evaluate(args.track)
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    report = pipeline.evaluate(args.track)
     print(f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames")
     for action, rms in report.get("per_action_rms_mm", {}).items():
         print(f"  {action:>16}: {rms:.1f} mm")
@@ -138,17 +137,19 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-def cmd_experiment(args) -> int:
-    from hulltrack.tools.experiment import run_experiment
-
+def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick,
                    sets=[int(s) for s in args.sets.split(",")])
     return 0
 
 
-def cmd_demo(args) -> int:
-    from hulltrack.tools.demo import run_demo
-
+def cmd_demo(args: argparse.Namespace) -> int:
     run_demo(out=args.out, rrd=args.rrd, size=args.size, particles=args.particles, seed=args.seed)
     return 0
 
+
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "synth": cmd_synth, "reconstruct": cmd_reconstruct, "describe": cmd_describe,
+    "train": cmd_train, "track": cmd_track, "evaluate": cmd_evaluate,
+    "experiment": cmd_experiment, "demo": cmd_demo,
+}

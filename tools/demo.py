@@ -7,14 +7,19 @@ RMS table and write one rerun recording of the test sequence.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-METHOD_KIND = {"M1": "unified", "M2": "topological", "M3": "independent", "M4": "independent",
-               "M5": "independent"}
+from hulltrack.motion.procedural import procedural_sequence
+from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND
+from hulltrack.recon.camera import ring_rig
+from hulltrack.tools.io.jsonio import write_json
+from hulltrack.tools.pipeline import evaluate, respread_message, track, train
+from hulltrack.tools.recon_settings import ReconSettings
+from hulltrack.tools.studio.synth import synthesize_capture
+from hulltrack.tools.subjects import body_params
 
 
 def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
@@ -22,12 +27,6 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
              train_frames: int = 90, test_frames: int = 60, iters: int | None = None,
              progress: bool = True) -> dict:
     """Run the demo; returns the results dict (also written to ``out/results.json``)."""
-    from hulltrack.motion.procedural import procedural_sequence
-    from hulltrack.recon.camera import ring_rig
-    from hulltrack.tools.commands import body_params
-    from hulltrack.tools.pipeline import ReconSettings, evaluate, track, train
-    from hulltrack.tools.studio.synth import synthesize_capture
-
     t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -49,26 +48,30 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
         caps[name] = path
     actions = {"walk": caps["train_walk"], "jog": caps["train_jog"]}
     banks = {}
-    for kind in ("independent", "unified", "topological"):
+    for kind in BANK_KINDS:
         bank_dir = out / "banks" / kind
         train(actions, bank_dir, kind=kind, feature="volume", recon=recon, iters=iters, seed=seed,
               progress=progress)
         banks[kind] = bank_dir
     results = {}
     test = caps["test_walk_jog_walk"]
-    for method, kind in METHOD_KIND.items():
-        track_path = track(test, banks[kind], method=method, particles=particles, seed=seed,
-                           recon=recon, out=out / "tracks" / f"{method}.npz",
-                           rrd=rrd if method == "M5" else None, progress=progress,
-                           compare=[out / "tracks" / f"{m}.npz" for m in ("M1", "M2", "M3", "M4")])
-        results[method] = evaluate(track_path)
+    for method, kind in METHOD_BANK_KIND.items():
+        result = track(test, banks[kind], method=method, particles=particles, seed=seed,
+                       recon=recon, out=out / "tracks" / f"{method}.npz",
+                       rrd=rrd if method == "M5" else None, progress=progress,
+                       compare=[out / "tracks" / f"{m}.npz" for m in METHOD_BANK_KIND
+                                if m != method])
+        note = respread_message(result)
+        if note:
+            print(note)
+        results[method] = evaluate(result, test)
     table = format_table(results)
     print()
     print(table)
     summary = {"seconds": time.perf_counter() - t0, "size": list(size), "particles": particles,
                "methods": {m: {"rms_mm": r["rms_mm"], "selection_accuracy": r["selection_accuracy"]}
                            for m, r in results.items()}}
-    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "results.json", summary)
     print(f"\nwrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
     if rrd is not None:
         print(f"wrote the recording {rrd}: open it with `rerun {rrd}` (or .venv/bin/rerun {rrd})")

@@ -792,10 +792,10 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
                 for q in s.sequences:
                     evals[q.name] = {}
                     for m in METHODS:
-                        tp = track(test_caps[q.name], banks[METHOD_KIND[m]], method=m,
-                                   particles=settings.particles, seed=settings.seed, recon=recon,
-                                   out=out / "tracks" / f"set{n}" / feature / q.name / f"{m}.npz",
-                                   progress=progress)
+                        tp = out / "tracks" / f"set{n}" / feature / q.name / f"{m}.npz"
+                        track(test_caps[q.name], banks[METHOD_KIND[m]], method=m,
+                              particles=settings.particles, seed=settings.seed, recon=recon,
+                              out=tp, progress=progress)
                         evals[q.name][m] = evaluate(tp) | {"track": str(tp)}
                 timing["track"] += time.perf_counter() - t0
                 table = results["tables"].setdefault(feature, {})

@@ -18,7 +18,6 @@ Timelines: ``frame`` (sequence) and ``time`` (seconds).
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
@@ -28,6 +27,7 @@ import rerun.blueprint as rrb
 
 from hulltrack.motion.skeleton import BONES
 from hulltrack.recon.camera import Camera
+from hulltrack.tools.io.atomic import atomic_path
 
 APP_ID = "hulltrack"
 TRUTH_COLOR = (40, 200, 80)
@@ -43,7 +43,8 @@ MODEL_COLORS = np.array(
 @contextlib.contextmanager
 def recording(path: str | Path | None, blueprint: rrb.Blueprint | None = None,
               name: str = APP_ID) -> Iterator[rr.RecordingStream | None]:
-    """A recording saved to ``path``, written to a temp file and renamed when the block ends.
+    """A recording saved to ``path``, written to a temp file and renamed when the block ends
+    (``atomic.atomic_path``; on an exception nothing is left behind).
 
     Yields None when ``path`` is None, so callers can pass ``rec`` to the ``log_*`` functions
     unconditionally (they do nothing on None).
@@ -53,20 +54,19 @@ def recording(path: str | Path | None, blueprint: rrb.Blueprint | None = None,
         return
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    rec = rr.RecordingStream(APP_ID)
-    rec.save(tmp, default_blueprint=blueprint)
-    rec.send_recording_name(name)
-    try:
-        yield rec
-        rec.flush()
-        rec.disconnect()
-        tmp.replace(path)
-    finally:
-        if tmp.exists():
+    with atomic_path(path) as tmp:
+        rec = rr.RecordingStream(APP_ID)
+        rec.save(tmp, default_blueprint=blueprint)
+        rec.send_recording_name(name)
+        try:
+            yield rec
+        except BaseException:
+            # let go of the temp file before atomic_path removes it
             with contextlib.suppress(Exception):
                 rec.disconnect()
-            tmp.unlink(missing_ok=True)
+            raise
+        rec.flush()
+        rec.disconnect()  # the file is complete only once the stream lets go of it
 
 
 def set_frame(rec: rr.RecordingStream | None, frame: int, fps: float) -> None:

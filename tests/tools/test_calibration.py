@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hulltrack.tools.io import calibration
+from hulltrack.tools.io import atomic
 from hulltrack.tools.io.calibration import (
     FORMAT_VERSION,
     CalibrationError,
@@ -49,11 +49,10 @@ def test_failed_write_leaves_old_file_intact(tmp_path, monkeypatch):
     path = save_calibration(cams, tmp_path / "calibration.json")
     before = path.read_text()
 
-    def broken_dump(obj, f, **kw):
-        f.write('{"format_version": 1, "cam')
+    def broken_fsync(fd):  # the temp file is written in part, then the disk is full
         raise OSError("disk full")
 
-    monkeypatch.setattr(calibration.json, "dump", broken_dump)
+    monkeypatch.setattr(atomic.os, "fsync", broken_fsync)
     with pytest.raises(OSError, match="disk full"):
         save_calibration(cams[:2], path)
     assert path.read_text() == before

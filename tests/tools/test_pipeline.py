@@ -14,7 +14,8 @@ import pytest
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools import rrlog
 from hulltrack.tools.cli import main
-from hulltrack.tools.pipeline import HullSet, ReconSettings, capture_volume, hull_key, reconstruct
+from hulltrack.tools.io.hulls import load_hulls
+from hulltrack.tools.pipeline import ReconSettings, capture_volume, hull_entry, reconstruct
 
 SIZE = "200x150"
 
@@ -44,7 +45,7 @@ def test_synth_writes_a_calibrated_capture_with_ground_truth(studio):
 def test_reconstruct_is_cached_by_settings(studio):
     cap = Capture.open(studio / "walk")
     a = reconstruct(cap, ReconSettings(), progress=False)
-    folder = cap.derived("hull", hull_key(cap, ReconSettings()))
+    folder = hull_entry(cap, ReconSettings()).folder
     stamp = (folder / "hulls.npz").stat().st_mtime_ns
     b = reconstruct(cap, ReconSettings(), progress=False)
     assert (folder / "hulls.npz").stat().st_mtime_ns == stamp  # reused, not recomputed
@@ -54,7 +55,7 @@ def test_reconstruct_is_cached_by_settings(studio):
     # the same body, carved 8x coarser: about 1/8 as many voxels (hull excess grows a little)
     ratio = np.median([len(c) / len(f) for c, f in zip(coarse.body, a.body)])
     assert 0.08 < ratio < 0.3
-    hs = HullSet.load(folder / "hulls.npz")
+    hs = load_hulls(folder / "hulls.npz")
     assert len(hs) == cap.n_frames
     # every occupied voxel centre lies in the carving volume
     lo, hi = np.array(capture_volume(cap, ReconSettings()))

@@ -9,7 +9,7 @@ from hulltrack.motion.procedural import procedural_motion
 from hulltrack.recon.camera import ring_rig
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools import rrlog
-from hulltrack.tools.pipeline import log_capture
+from hulltrack.tools.recordings import log_capture
 from hulltrack.tools.studio.synth import synthesize_capture
 
 

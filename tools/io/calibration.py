@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -30,6 +29,7 @@ import cv2
 import numpy as np
 
 from hulltrack.recon.camera import Camera
+from hulltrack.tools.io.jsonio import write_json
 
 __all__ = [
     "FORMAT_VERSION",
@@ -64,7 +64,7 @@ def _camera_to_dict(cam: Camera) -> dict:
 
 
 def save_calibration(cameras: Sequence[Camera], path: str | os.PathLike) -> Path:
-    """Write ``calibration.json`` atomically (a temp file in the same folder, then rename)."""
+    """Write ``calibration.json`` atomically (``jsonio.write_json``)."""
     path = Path(path)
     cameras = list(cameras)
     names = [c.name for c in cameras]
@@ -76,16 +76,7 @@ def save_calibration(cameras: Sequence[Camera], path: str | os.PathLike) -> Path
         "cameras": {c.name: _camera_to_dict(c) for c in cameras},
     }
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(doc, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return write_json(path, doc)
 
 
 def _array(entry: Mapping, key: str, shape: tuple[int, ...], where: str) -> np.ndarray:

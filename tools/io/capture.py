@@ -21,22 +21,22 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
-import secrets
 import shutil
 import struct
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Self
+from typing import Self
 
 import cv2
 import numpy as np
 
 from hulltrack.motion.skeleton import Motion, load_motion, save_motion
-from hulltrack.tools.io.calibration import load_calibration, save_calibration
 from hulltrack.recon.camera import Camera
+from hulltrack.tools.io.atomic import temp_name
+from hulltrack.tools.io.calibration import load_calibration, save_calibration
+from hulltrack.tools.io.jsonio import canonical, to_jsonable, write_json
 
 FORMAT_VERSION = 1
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov")
@@ -74,25 +74,9 @@ def _read_rgb(path: Path, what: str) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"settings value {obj!r} of type {type(obj).__name__} is not JSON")
-
-
 def settings_key(settings: dict) -> str:
     """Canonical JSON of a settings dict (sorted keys), the text that is hashed."""
-    return json.dumps(settings, sort_keys=True, separators=(",", ":"), default=_json_default)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    return canonical(settings)
 
 
 class _Video:
@@ -254,6 +238,11 @@ class Capture:
                 f"at {self.fps:g} fps)")
 
     # ------------------------------------------------------------------ reading
+    @property
+    def calibration_path(self) -> Path:
+        """The capture's calibration.json."""
+        return self.root / "calibration.json"
+
     def camera(self, name: str) -> Camera:
         """The calibrated camera called ``name``."""
         try:
@@ -295,10 +284,23 @@ class Capture:
         for i in range(start, stop):
             yield i, self.frame(i)
 
+    def background_path(self, cam: str) -> Path:
+        """The file of the background plate of one camera."""
+        return self.root / "backgrounds" / f"{self.camera(cam).name}.png"
+
+    def frame_files(self, cam: str) -> list[Path]:
+        """The files the frames of one camera are read from: one PNG per frame, in order, or
+        the camera's one video file (what a cache fingerprints)."""
+        self.camera(cam)
+        src = self._sources[cam]
+        if isinstance(src, _Video):
+            return [src.path]
+        return [src / frame_name(i) for i in range(self.n_frames)]
+
     def background(self, cam: str) -> np.ndarray:
         """The background plate of one camera: (H, W, 3) uint8 RGB."""
         camera = self.camera(cam)
-        path = self.root / "backgrounds" / f"{cam}.png"
+        path = self.background_path(cam)
         img = _read_rgb(path, f"background of camera {cam!r}")
         return self._check_size(img, camera, path, "background")
 
@@ -351,7 +353,7 @@ class Capture:
                 raise CaptureError(f"{spath}: holds other settings than its hash says")
             if old is not None:
                 return folder
-        _atomic_write_text(spath, json.dumps(json.loads(key), indent=2, sort_keys=True))
+        write_json(spath, json.loads(key))
         return folder
 
 
@@ -437,7 +439,7 @@ class CaptureWriter:
         if self._tmp is not None:
             return
         self.root.parent.mkdir(parents=True, exist_ok=True)
-        self._tmp = self.root.parent / f".{self.root.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}"
+        self._tmp = temp_name(self.root)  # a name sweep_stale knows, if the process is killed
         self._tmp.mkdir()
         for name in self._frames:
             if self.video is None:
@@ -603,8 +605,7 @@ class CaptureWriter:
             }
             meta.update({k: v for k, v in self.metadata.items() if k not in meta})
             # one top-level key per line, each value compact (labels can be long)
-            lines = [f"  {json.dumps(k)}: {json.dumps(v, default=_json_default)}"
-                     for k, v in meta.items()]
+            lines = [f"  {json.dumps(k)}: {json.dumps(to_jsonable(v))}" for k, v in meta.items()]
             (tmp / "capture.json").write_text("{\n" + ",\n".join(lines) + "\n}\n")
             self._commit(tmp)
         except BaseException:
@@ -622,7 +623,7 @@ class CaptureWriter:
         if self.root.exists():
             if not self.overwrite:
                 raise FileExistsError(f"{self.root}: appeared while writing; not replaced")
-            old = self.root.parent / f".{self.root.name}.old-{secrets.token_hex(4)}"
+            old = temp_name(self.root)
             self.root.rename(old)
         tmp.rename(self.root)
         if old is not None:

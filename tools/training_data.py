@@ -1,0 +1,139 @@
+"""The bank's training data from captures: actions as ``ActionData``, and the path features.
+
+The bank (motion/bank.py) learns from arrays: per action a Motion and raw per-frame features,
+and a ``PathFeatureFn`` that gives the features of a synthesized transition path (Sec. 5.2).
+This module adapts the captures' hulls, silhouette contours and cameras to that: the per-action
+inputs a path needs live here, in ``TrainingAction``, looked up by action name, and never
+travel inside the bank's records.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hulltrack.descriptors import path_features as pf
+from hulltrack.motion.bank import ActionData
+from hulltrack.motion.skeleton import Motion, forward_kinematics, heading, remove_heading
+from hulltrack.recon.camera import Camera
+from hulltrack.tools.io.features import FeatureSet
+from hulltrack.tools.io.hulls import HullSet
+
+__all__ = ["PathObserver", "TrainingAction", "action_data", "join_clips", "path_feature_fn",
+           "world_path_joints"]
+
+PathObserver = Callable[[str, str, int, int, list], None]
+"""(source, target, i, j, the interpolated surface voxels of each row) of a volume path, for
+a recording; it sees the path's rows and changes nothing."""
+
+
+@dataclass
+class TrainingAction:
+    """One action's training material, its clips joined in order.
+
+    Attributes
+    ----------
+    name : the action
+    motion : its mocap (the clips concatenated)
+    features : its raw per-frame features (before any bank-specific step)
+    hulls : its hulls (for the volume paths' interpolation)
+    camera : the shape contexts' view (for the 2-D paths); the first camera for volume
+    clip_lengths : frames of each clip (each its own GPDM sequence)
+    """
+
+    name: str
+    motion: Motion
+    features: FeatureSet
+    hulls: HullSet
+    camera: Camera
+    clip_lengths: tuple[int, ...]
+
+
+def join_clips(name: str, parts: Sequence[tuple[Sequence[Camera], Motion, FeatureSet, HullSet]],
+               where: Sequence[str]) -> TrainingAction:
+    """An action's clips (cameras, motion, features, hulls per training capture) as one action.
+
+    ``where``: each part's capture, for the messages. The clips must share one rig; their
+    motions, features and hulls are concatenated in order.
+    """
+    cams0, m0, fs0, h0 = parts[0]
+    for (cams, *_), w in zip(parts[1:], where[1:]):
+        if [c.name for c in cams] != [c.name for c in cams0]:
+            raise ValueError(f"{w}: cameras {[c.name for c in cams]} differ from {where[0]}'s")
+    by_name = {c.name: c for c in cams0}
+    camera = by_name[fs0.camera] if fs0.camera else cams0[0]
+    if len(parts) == 1:
+        return TrainingAction(name, m0, fs0, h0, camera, (len(m0),))
+    motions = [p[1] for p in parts]
+    labels = [lab for m in motions for lab in (m.labels or [name] * len(m))]
+    motion = Motion(m0.skeleton, np.concatenate([m.poses for m in motions]),
+                    np.concatenate([m.root for m in motions]), m0.fps, name, labels)
+    return TrainingAction(name, motion, FeatureSet.concatenate([p[2] for p in parts]),
+                          HullSet.concatenate([p[3] for p in parts]), camera,
+                          tuple(len(m) for m in motions))
+
+
+def action_data(action: TrainingAction, codebook=None) -> ActionData:
+    """The bank's record of an action: its raw features, volume descriptors or the
+    bag-of-features of its shape contexts against ``codebook``."""
+    fs = action.features
+    raw = fs.values if fs.kind == "volume" else fs.bof(codebook)
+    return ActionData(name=action.name, motion=action.motion, features=raw,
+                      clip_lengths=action.clip_lengths)
+
+
+def world_path_joints(motion_a: Motion, i: int, motion_b: Motion, j: int,
+                      path_poses: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+    """(K, 17, 3) world joint positions of a transition path's rows (Sec. 5.2 input).
+
+    The path's poses are heading-free; its heading is interpolated (unwrapped) between the
+    two end frames' headings and its root linearly between their roots, both by the path's
+    slerp parameter ``u`` (uniform when omitted), so that its first and last rows coincide
+    with the end frames in the world where their hulls were carved.
+    """
+    s = np.linspace(0.0, 1.0, len(path_poses)) if u is None else np.asarray(u, dtype=np.float64)
+    ya, yb = heading(motion_a.poses[i]), heading(motion_b.poses[j])
+    yb = ya + np.angle(np.exp(1j * (yb - ya)))
+    yaw = (1 - s) * ya + s * yb
+    root = (1 - s)[:, None] * motion_a.root[i] + s[:, None] * motion_b.root[j]
+    posed = remove_heading(path_poses, yaw=-yaw)
+    return forward_kinematics(motion_a.skeleton, posed, root)
+
+
+def path_feature_fn(feature: str, voxel: float, actions: Mapping[str, TrainingAction],
+                    codebook=None, on_path: PathObserver | None = None):
+    """The bank's PathFeatureFn for ``feature`` (Sec. 5.2), on the actions' own material.
+
+    volume: voxel-level interpolation of the two end frames' hulls riding on the path's world
+    joints, re-voxelized, then the volume descriptor of each row. shape-context: edge-point
+    interpolation in the action's camera, with the joints projected into it, then the
+    bag-of-features against the bank's codebook. ``actions``: the training material by action
+    name (every action a path can join). ``on_path``: sees each volume path's interpolated
+    surface voxels (for logging).
+    """
+
+    def volume_fn(a: ActionData, b: ActionData, path) -> np.ndarray:
+        ta, tb = actions[a.name], actions[b.name]
+        joints = world_path_joints(a.motion, path.i, b.motion, path.j, path.poses, path.u)
+        ja, jb = a.motion.positions()[path.i], b.motion.positions()[path.j]
+        surfaces = [] if on_path is not None else None
+        out = pf.path_volume_descriptors(ta.hulls.body_points(path.i), ja,
+                                         tb.hulls.body_points(path.j), jb, joints, voxel=voxel,
+                                         surfaces_out=surfaces)
+        if on_path is not None:
+            on_path(a.name, b.name, int(path.i), int(path.j), surfaces)
+        return out
+
+    def shape_context_fn(a: ActionData, b: ActionData, path) -> np.ndarray:
+        ta, tb = actions[a.name], actions[b.name]
+        cam = ta.camera
+        joints = world_path_joints(a.motion, path.i, b.motion, path.j, path.poses, path.u)
+        proj = cam.project(joints.reshape(-1, 3))[0].reshape(len(joints), -1, 2)
+        ja = cam.project(a.motion.positions()[path.i])[0]
+        jb = cam.project(b.motion.positions()[path.j])[0]
+        return pf.path_shape_context_features(ta.features.contours[path.i], ja,
+                                              tb.features.contours[path.j], jb, proj, codebook)
+
+    return volume_fn if feature == "volume" else shape_context_fn
