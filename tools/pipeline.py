@@ -64,8 +64,8 @@ DEFAULT_VOLUME = ((-1.1, -1.1, 0.0), (1.1, 1.1, 2.2))
 
 # The code format versions of the cached stages: bump one when its stage computes or stores
 # something else, and every entry made before is recomputed.
-HULL_VERSION = 2
-FEATURES_VERSION = 2
+HULL_VERSION = 1
+FEATURES_VERSION = 1
 
 
 # --------------------------------------------------------------------------- reconstruct

@@ -15,7 +15,15 @@ from hulltrack.tools.io.capture import Capture
 from hulltrack.tools import rrlog
 from hulltrack.tools.cli import main
 from hulltrack.tools.io.hulls import load_hulls
-from hulltrack.tools.pipeline import ReconSettings, capture_volume, hull_entry, reconstruct
+from hulltrack.tools.pipeline import (
+    ReconSettings,
+    capture_volume,
+    evaluate,
+    hull_entry,
+    reconstruct,
+    track,
+)
+from hulltrack.tracker.filter import TrackResult, load_track
 
 SIZE = "200x150"
 
@@ -78,11 +86,11 @@ def test_train_track_evaluate_through_the_cli(studio, tmp_path, capsys):
     assert summary["/models/jog/paths"]["Points3D"] == 1  # model 2 holds the paths (L2)
     path_frames = sum(v.get("Points3D", 0) for k, v in summary.items() if k.startswith("/paths/"))
     assert path_frames == sum(p["n_synth"] + 2 for p in manifest["paths"])
-    track = tmp_path / "m5.npz"
+    track_file = tmp_path / "m5.npz"
     assert main(["track", str(studio / "test"), "--bank", str(bank), "--method", "M5",
-                 "--particles", "200", "--out", str(track)]) == 0
+                 "--particles", "200", "--out", str(track_file)]) == 0
     capsys.readouterr()
-    assert main(["evaluate", str(track), "--json"]) == 0
+    assert main(["evaluate", str(track_file), "--json"]) == 0
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["frames"] == 60
     assert np.isfinite(report["rms_mm"]) and report["rms_mm"] > 0
@@ -92,6 +100,17 @@ def test_train_track_evaluate_through_the_cli(studio, tmp_path, capsys):
     # M1 needs a unified bank: a clear error, exit code 2
     assert main(["track", str(studio / "test"), "--bank", str(bank), "--method", "M1"]) == 2
     assert "unified" in capsys.readouterr().err
+    # track uses the bank's reconstruction settings: others are refused in one line, not ignored
+    assert main(["track", str(studio / "test"), "--bank", str(bank), "--voxel", "0.03",
+                 "--tolerance", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "voxel 0.015" in err and "voxel 0.03" in err
+    assert "tolerance" not in err  # the one that agrees is not named
+    # Python users get the result: the same track as the CLI's, and its evaluation
+    result = track(studio / "test", bank, method="M5", particles=200, progress=False)
+    assert isinstance(result, TrackResult)
+    np.testing.assert_array_equal(result.poses, load_track(track_file).poses)
+    assert evaluate(result, studio / "test")["rms_mm"] == report["rms_mm"]
 
 
 def test_bad_capture_path_is_a_clear_error(tmp_path, capsys):

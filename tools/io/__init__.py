@@ -4,6 +4,8 @@
 - ``jsonio``: the one JSON sanitizer and JSON file helpers.
 - ``capture``: the capture directory (read lazily, written atomically), its derived/ cache.
 - ``calibration``: calibration.json and the calibration formats studios have.
+- ``hulls``, ``features``, ``silhouettes``: the cached results of reconstruct and describe
+  (``HullSet``, ``FeatureSet``, the carved silhouettes' PNGs).
 
 The algorithm classes below this layer (recon, descriptors, motion, tracker) keep only
 ``to_dict`` / ``from_dict``; the files are written here.

@@ -8,7 +8,7 @@ Layout::
     frames/<cam>/<frame:06d>.png      or one video file per camera: frames/<cam>.avi | .mp4
     truth/silhouettes/<cam>/<frame:06d>.png   exact silhouettes (synthetic captures only)
     mocap/motion.npz                  ground truth Motion (motion/skeleton.py save_motion)
-    derived/<stage>-<hash>/           cached results keyed by their settings (settings.json)
+    derived/<stage>-<hash>/           cached results keyed by settings and inputs (tools/cache.py)
 
 ``Capture`` reads one image at a time (a long session never has to fit in memory); video files
 are decoded sequentially with ``cv2.VideoCapture``, seeking only on a jump. ``CaptureWriter``
