@@ -38,9 +38,9 @@ import torch
 from hulltrack.motion.gpdm import GPDMConfig, fit_gpdm
 from hulltrack.motion.procedural import GAITS, procedural_motion, procedural_sequence
 from hulltrack.motion.skeleton import forward_kinematics
+from hulltrack.motion.threads import torch_threads
 from hulltrack.tracker import MultiModelFilter, TrackerConfig
 from hulltrack.tracker.likelihood import observation_ok
-from hulltrack.motion.threads import torch_threads
 
 
 def stand_in_bank(actions, frames: int, iters: int, feature_dim: int, seed: int = 0,

@@ -36,7 +36,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hulltrack.motion.rotations import slerp_pairs, smoothstep
-from hulltrack.motion.skeleton import N_JOINTS, POSE_DIM, Motion, forward_kinematics, heading, remove_heading
+from hulltrack.motion.skeleton import (
+    N_JOINTS,
+    POSE_DIM,
+    Motion,
+    forward_kinematics,
+    heading,
+    remove_heading,
+)
 
 __all__ = [
     "crossfade",

@@ -51,7 +51,14 @@ from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
 from hulltrack.motion.rotations import slerp_pairs, smoothstep
-from hulltrack.motion.skeleton import JOINT_INDEX, N_JOINTS, POSE_DIM, Motion, Skeleton, forward_kinematics
+from hulltrack.motion.skeleton import (
+    JOINT_INDEX,
+    N_JOINTS,
+    POSE_DIM,
+    Motion,
+    Skeleton,
+    forward_kinematics,
+)
 
 __all__ = [
     "ACTIONS",

@@ -65,6 +65,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from hulltrack.motion.threads import torch_threads
 from hulltrack.tracker.collectors import Collector, EstimateCollector, ParticleCollector
 from hulltrack.tracker.config import TrackerConfig
 from hulltrack.tracker.likelihood import normalize_log_weights, observation_ok
@@ -73,7 +74,6 @@ from hulltrack.tracker.policies import policies_for
 from hulltrack.tracker.protocols import BankLike
 from hulltrack.tracker.result import FrameEstimate, TrackResult
 from hulltrack.tracker.state_space import BankStateSpace
-from hulltrack.motion.threads import torch_threads
 
 __all__ = ["MultiModelFilter", "track"]
 

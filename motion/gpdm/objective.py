@@ -55,7 +55,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from hulltrack.motion.gpdm.kernels import RBFKernel, RBFLinearKernel, add_diagonal, squared_distances
+from hulltrack.motion.gpdm.kernels import (
+    RBFKernel,
+    RBFLinearKernel,
+    add_diagonal,
+    squared_distances,
+)
 
 Tensor = torch.Tensor
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from hulltrack.tracker import TrackerConfig, track
 from hulltrack.motion.threads import torch_threads
+from hulltrack.tracker import TrackerConfig, track
 from tests.tracker.fakes import N_FAKE, fake_bank, fake_sequence
 
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
+from hulltrack.motion.threads import torch_threads
 from hulltrack.tools.experiment import provenance
 from hulltrack.tools.experiment.floors import nearest_pose_mm
 from hulltrack.tools.experiment.plot import Figure14, plot_figure14
@@ -40,7 +41,6 @@ from hulltrack.tools.experiment.sources import MotionSource
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
-from hulltrack.motion.threads import torch_threads
 
 __all__ = ["DEFAULT_DATA", "run_experiment"]
 
@@ -91,9 +91,12 @@ def _train(run: _Run, captures: dict[str, list[Path]], out: Path, kind: str,
 
 def _track(run: _Run, capture: Path, bank: Path, method: str, out: Path,
            rrd: Path | None = None, compare: list[Path] = ()) -> Path:
-    return track(capture, bank, method=method, particles=run.settings.particles,
-                 seed=run.settings.seed, recon=run.recon, out=out, rrd=rrd,
-                 progress=run.progress, compare=compare)
+    """Track and write the track to ``out`` (the pipeline returns the result; the
+    experiment keeps the file, which evaluation and Figure 14 read)."""
+    track(capture, bank, method=method, particles=run.settings.particles,
+          seed=run.settings.seed, recon=run.recon, out=out, rrd=rrd,
+          progress=run.progress, compare=compare)
+    return out
 
 
 def _evaluate(track_path: Path) -> dict:
