@@ -150,7 +150,7 @@ def test_every_import_uses_the_namespace():
     """``import motion`` would load a second copy of a module (or another distribution's
     ``tools``); every project import goes through ``hulltrack.``."""
     bare = []
-    for m, p in MODULES.items():
+    for p in MODULES.values():
         for line, name in _imports(p):
             if name.split(".")[0] in PACKAGES:
                 bare.append(f"{p.relative_to(ROOT)}:{line}: {name}")
