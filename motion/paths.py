@@ -110,6 +110,7 @@ __all__ = [
     "theta2",
     "transition_paths",
     "world_path_joints",
+    "world_path_poses",
 ]
 
 _MARGIN = 2  # samples needed beyond an end point by the junction test
@@ -613,9 +614,10 @@ def transition_paths(
 
 
 # --------------------------------------------------------------------------- world joints
-def world_path_joints(motion_a: Motion, i: int, motion_b: Motion, j: int,
-                      path_poses: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
-    """(K, 17, 3) world joint positions of a transition path's rows (Sec. 5.2 input).
+def world_path_poses(motion_a: Motion, i: int, motion_b: Motion, j: int,
+                     path_poses: np.ndarray, u: np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 51) world-heading poses and (K, 3) roots of a transition path's rows.
 
     The path's poses are heading-free; its heading is interpolated (unwrapped) between the
     two end frames' headings and its root linearly between their roots, both by the path's
@@ -627,5 +629,12 @@ def world_path_joints(motion_a: Motion, i: int, motion_b: Motion, j: int,
     yb = ya + np.angle(np.exp(1j * (yb - ya)))
     yaw = (1 - s) * ya + s * yb
     root = (1 - s)[:, None] * motion_a.root[i] + s[:, None] * motion_b.root[j]
-    posed = remove_heading(path_poses, yaw=-yaw)
+    return remove_heading(path_poses, yaw=-yaw), root
+
+
+def world_path_joints(motion_a: Motion, i: int, motion_b: Motion, j: int,
+                      path_poses: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+    """(K, 17, 3) world joint positions of a transition path's rows (Sec. 5.2 input), at the
+    poses and roots of ``world_path_poses``."""
+    posed, root = world_path_poses(motion_a, i, motion_b, j, path_poses, u)
     return forward_kinematics(motion_a.skeleton, posed, root)

@@ -84,7 +84,8 @@ def carve_frames(frames: Iterable[tuple[int, Mapping[str, np.ndarray] | None, st
         if carver is not None:
             occ = carver.carve([masks[n] for n in names], tolerance=settings.tolerance)
         else:
-            occ = carve_open3d([masks[n] for n in names], cameras, grid)
+            occ = carve_open3d([masks[n] for n in names], cameras, grid,
+                               tolerance=settings.tolerance)
         yield HullFrame(i, np.flatnonzero(occ), np.flatnonzero(surface_voxels(occ)), masks,
                         dict(images))
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
 from hulltrack.motion.threads import torch_threads
-from hulltrack.tools.experiment import provenance
+from hulltrack.tools.experiment.provenance import REPO, load_average, machine_info, now
 from hulltrack.tools.experiment.floors import nearest_pose_mm
 from hulltrack.tools.experiment.plot import Figure14, plot_figure14
 from hulltrack.tools.experiment.protocols import PROTOCOLS, Training, group_by_training
@@ -44,7 +44,7 @@ from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, t
 
 __all__ = ["DEFAULT_DATA", "run_experiment"]
 
-DEFAULT_DATA = provenance.REPO.parent / "shared" / "data"
+DEFAULT_DATA = REPO.parent / "shared" / "data"
 """The shared data folder beside the repository (../shared/data)."""
 
 TORCH_THREADS = 1
@@ -235,7 +235,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
     settings = spec.settings_for(quick)
     run = _Run(spec, settings, ReconSettings(), MotionSource(data, spec), out, progress,
                protocol)
-    meta = {"date": provenance.now(), "machine": provenance.machine_info(), "quick": bool(quick),
+    meta = {"date": now(), "machine": machine_info(), "quick": bool(quick),
             "sets": chosen,
             "settings": asdict(settings) | {"voxel_m": run.recon.voxel,
                                             "cameras": spec.studio.cameras,
@@ -261,7 +261,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
                                     protocol)
             write_results(results, out)  # after every set: a partial run leaves its tables
     meta["seconds"] = time.perf_counter() - t_start
-    meta["machine"]["load_end"] = provenance.load_average()
+    meta["machine"]["load_end"] = load_average()
     write_results(results, out)
     print()
     print(format_markdown(to_jsonable(results)).split("## Set ")[0])
