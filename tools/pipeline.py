@@ -339,10 +339,24 @@ def _load_compared(paths: Sequence[Path]) -> list[TrackResult]:
     return out
 
 
+def _oracle_models(cap: Capture, bank) -> np.ndarray:
+    """(T,) the model of each frame's true action (-1 where the bank has no such model)."""
+    if bank.kind != "independent":
+        raise ValueError("the oracle-selection track needs an independent bank (one model per "
+                         f"action), this one is {bank.kind!r}")
+    motion = cap.motion()
+    labels = cap.labels or (motion.labels if motion is not None else None)
+    if not labels:
+        raise ValueError(f"{cap.root}: the oracle-selection track needs per-frame action labels "
+                         "(capture.json 'labels' or the mocap's)")
+    index = {m.name: k for k, m in enumerate(bank.models)}
+    return np.array([index.get(a, -1) for a in labels], dtype=np.int64)
+
+
 def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 500, seed: int = 0,
           recon: ReconSettings | Mapping[str, Any] | None = None, out: Path | None = None,
           rrd: Path | None = None, progress: bool = True, compare: Sequence[Path] = (),
-          keep_particles: bool | None = None) -> TrackResult:
+          keep_particles: bool | None = None, oracle: bool = False) -> TrackResult:
     """Track a capture with a bank (Sec. 4.1); returns the TrackResult.
 
     The features are computed with the bank's own reconstruction settings, so that the
@@ -351,7 +365,9 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     sidecar ``.json`` (capture, bank, method, particles, seed). ``compare``: other tracks of
     the same capture whose per-frame errors go into the recording too (the demo's Figure
     14). ``keep_particles``: keep every frame's particles in the result (default: when
-    recording).
+    recording). ``oracle``: the error budget's oracle-selection track (issue 11 §1): the
+    particles are held in the model of each frame's true action (the capture's labels; a
+    frame whose action has no model in the bank is tracked as the method does).
     """
     if method not in registry.METHODS:
         raise ValueError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
@@ -363,12 +379,13 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
                          f"{bank.kind!r} (hulltrack train --kind {need})")
     recon = _track_recon(bank, Path(bank_dir), recon)
     raw, hulls = capture_features(cap, bank, recon, progress)
+    hold = _oracle_models(cap, bank) if oracle else None
     bar = ProgressBar(f"track {method}", enabled=progress)
     keep = rrd is not None if keep_particles is None else keep_particles
     try:
         result = run_filter(bank, raw, method=method,
                             config=TrackerConfig(n_particles=particles), seed=seed,
-                            progress=bar.tick, keep_particles=keep)
+                            progress=bar.tick, keep_particles=keep, oracle=hold)
     finally:
         bar.finish()
     if out is not None:

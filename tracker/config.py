@@ -14,10 +14,20 @@ import torch
 
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["DIFFUSION_SCALES", "DTYPES", "TrackerConfig"]
+__all__ = ["DIFFUSION_SCALES", "DTYPES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
+           "TrackerConfig"]
 
 DIFFUSION_SCALES = ("step", "latent_spread", "dynamics_noise")
 """What one unit of Eq. 2's diffusion is in each model's latent space (``tracker.smc``)."""
+
+PORTAL_RULES = ("likelihood", "variance")
+"""How a portal move is decided (``TrackerConfig.portal_rule``)."""
+
+SWITCH_SCORES = ("equal", "sum")
+"""How M4 compares its current model with the models its portal hops reached."""
+
+SPREAD_SAMPLES = ("real", "all")
+"""The training latents a spread starts from (``TrackerConfig.spread_samples``)."""
 
 DTYPES: dict[str, torch.dtype] = {"float32": torch.float32, "float64": torch.float64}
 """The predictors' dtypes on the hot path, by name."""
@@ -38,6 +48,24 @@ class TrackerConfig:
     spread_diffusion : diffusion around the training latents at a spread, same units.
     prune_ratio : step 5, particles with c < prune_ratio * max c are removed (0 disables).
     switch_ratio, switch_window : M3's switch test (``tracker.policies.SwitchTest``).
+    portal_rule : how a particle at a portal decides to move (Sec. 4.3). "likelihood" (the
+        default): with probability c_n / (c_m + c_n), Eq. 1 on the current frame at the
+        portal's target in n and at the particle in m. "variance" (the paper's literal rule):
+        exp(-s_n^2) / (exp(-s_m^2) + exp(-s_n^2)). The GP variance is ~0 at every training
+        sample, so the paper's rule is ~1/2 at every portal whatever the frame shows; on the
+        demo the likelihood rule lowers M5 from 21.0 to 17.2 mm (mean of seeds 0-2, issue 11).
+    switch_score : how M4 (paths, switching) compares its selected model with the models its
+        portal hops reached. "equal" (the default): each model's summed likelihood over its n
+        best particles, n the smallest non-empty particle count, so that a handful of hopped
+        particles are compared with as many of the current model's; "sum": step 4's summed
+        likelihood, which the hopped few never win (on the demo M4 then never leaves walk:
+        67 mm, against 13 mm with "equal").
+    spread_samples : the training latents a spread (step 1, a re-spread, M3's switch test)
+        starts from. "real" (the default): each model's own action frames; "all" (the
+        paper's): real and synthesized samples. The synthesized samples of a model are poses
+        of the paths to other actions, which fit those actions almost as well as their own
+        models: spread there, M3 locks onto the wrong model (CMU 35 bank on subject 8's walk:
+        106 mm with "all", 69 mm with "real").
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -56,6 +84,9 @@ class TrackerConfig:
     prune_ratio: float = 1e-3
     switch_ratio: float = 1.5
     switch_window: int = 15
+    portal_rule: str = "likelihood"
+    switch_score: str = "equal"
+    spread_samples: str = "real"
     dtype: str = "float32"
     device: str = "cpu"
     num_threads: int | None = 1
@@ -68,6 +99,10 @@ class TrackerConfig:
         if self.diffusion_scale not in DIFFUSION_SCALES:
             raise ValueError(f"unknown diffusion_scale {self.diffusion_scale!r}; one of "
                              f"{DIFFUSION_SCALES}")
+        for name, allowed in (("portal_rule", PORTAL_RULES), ("switch_score", SWITCH_SCORES),
+                              ("spread_samples", SPREAD_SAMPLES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {tuple(DTYPES)}, got {self.dtype!r}")
         for name in ("w_v", "w_o", "diffusion", "spread_diffusion", "prune_ratio"):

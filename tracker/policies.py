@@ -22,12 +22,15 @@ import numpy as np
 import torch
 
 from hulltrack.tracker.config import TrackerConfig
+from hulltrack.tracker.likelihood import normalize_log_weights
 from hulltrack.tracker.methods import MethodSpec
 from hulltrack.tracker.state_space import BankStateSpace
 
 __all__ = [
     "ArgmaxScore",
     "CommitFromFreshSpread",
+    "EqualCountScore",
+    "OracleSelection",
     "Policies",
     "Pruning",
     "SingleModelRestriction",
@@ -57,6 +60,48 @@ class CommitFromFreshSpread(ArgmaxScore):
         if fresh:
             sel = int(mid[int(np.argmax(logc))])
         return sel
+
+
+class EqualCountScore(CommitFromFreshSpread):
+    """M4 with ``switch_score="equal"``: the models are compared by the summed likelihood of
+    their n best particles, n the smallest non-empty particle count. In M4 all particles but
+    the few that hopped through a portal sit in the selected model, so step 4's summed score
+    compares a handful with hundreds and never lets the hopped ones win, however well they
+    fit (issue 11 §5). From a fresh spread, as ``CommitFromFreshSpread``."""
+
+    def select(self, scores: np.ndarray, mid: np.ndarray, logc: np.ndarray,
+               fresh: bool) -> int:
+        if fresh:
+            return super().select(scores, mid, logc, fresh)
+        counts = np.bincount(mid, minlength=len(scores))
+        n = int(counts[counts > 0].min())
+        equal = np.full(len(scores), -np.inf)
+        for k in np.flatnonzero(counts):  # over the few models, not the particles
+            best = np.sort(logc[mid == k])[-n:]
+            equal[k] = normalize_log_weights(best)[1]
+        return int(np.argmax(equal))
+
+
+class OracleSelection(ArgmaxScore):
+    """The error budget's oracle-selection track (issue 11 §1): the true action's model is
+    selected at every frame that has one (``hold[t] >= 0``), and the next resampling draws
+    only from it, so the track measures tracking within the right model apart from choosing
+    it. A frame whose action has no model (``hold[t] = -1``) is selected by ``ArgmaxScore``.
+    """
+
+    def __init__(self, hold: np.ndarray) -> None:
+        self.hold = np.asarray(hold, dtype=np.int64)
+        self.t = 0
+
+    def model_at(self, t: int) -> int | None:
+        """The held model of frame t (None: no model for that frame's action)."""
+        k = int(self.hold[t]) if t < len(self.hold) else -1
+        return k if k >= 0 else None
+
+    def select(self, scores: np.ndarray, mid: np.ndarray, logc: np.ndarray,
+               fresh: bool) -> int:
+        k = self.model_at(self.t)
+        return super().select(scores, mid, logc, fresh) if k is None else k
 
 
 class SingleModelRestriction:
@@ -160,10 +205,26 @@ class Policies:
         return logw
 
 
-def policies_for(spec: MethodSpec, config: TrackerConfig) -> Policies:
-    """The policies of method ``spec`` with ``config``'s parameters (fresh state)."""
+def policies_for(spec: MethodSpec, config: TrackerConfig,
+                 oracle: np.ndarray | None = None) -> Policies:
+    """The policies of method ``spec`` with ``config``'s parameters (fresh state).
+
+    ``oracle``: (T,) the true action's model index per frame (-1: none): the oracle-selection
+    track (``OracleSelection``), which holds the particles in that model, without M3's
+    switch test.
+    """
+    if oracle is not None:
+        return Policies(selection=OracleSelection(oracle), restriction=SingleModelRestriction(),
+                        pruning=Pruning(config.prune_ratio) if config.prune_ratio > 0 else None,
+                        switch=None)
+    if spec.single_model and spec.portals and config.switch_score == "equal":
+        selection: ArgmaxScore = EqualCountScore()
+    elif spec.single_model:
+        selection = CommitFromFreshSpread()
+    else:
+        selection = ArgmaxScore()
     return Policies(
-        selection=CommitFromFreshSpread() if spec.single_model else ArgmaxScore(),
+        selection=selection,
         restriction=SingleModelRestriction() if spec.single_model else None,
         pruning=Pruning(config.prune_ratio) if config.prune_ratio > 0 else None,
         switch=SwitchTest(config.switch_ratio, config.switch_window)

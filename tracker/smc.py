@@ -70,7 +70,7 @@ from hulltrack.tracker.collectors import Collector, EstimateCollector, ParticleC
 from hulltrack.tracker.config import TrackerConfig
 from hulltrack.tracker.likelihood import normalize_log_weights, observation_ok
 from hulltrack.tracker.methods import METHODS
-from hulltrack.tracker.policies import policies_for
+from hulltrack.tracker.policies import OracleSelection, policies_for
 from hulltrack.tracker.protocols import BankLike
 from hulltrack.tracker.result import FrameEstimate, TrackResult
 from hulltrack.tracker.state_space import BankStateSpace
@@ -97,7 +97,8 @@ class MultiModelFilter:
 
     def __init__(self, bank: BankLike, method: str = "M5",
                  config: TrackerConfig | None = None,
-                 seed: int | np.random.Generator = 0) -> None:
+                 seed: int | np.random.Generator = 0,
+                 oracle: np.ndarray | None = None) -> None:
         if method not in METHODS:
             raise ValueError(f"unknown method {method!r}; one of {sorted(METHODS)}")
         self.spec = METHODS[method]
@@ -110,6 +111,9 @@ class MultiModelFilter:
         self.models, self.M, self.d = self.ssm.models, self.ssm.M, self.ssm.d
         self.feature_dim = self.ssm.feature_dim
         self.P = self.config.n_particles
+        self.oracle = None if oracle is None else np.asarray(oracle, dtype=np.int64)
+        if self.oracle is not None and np.any(self.oracle >= self.M):
+            raise ValueError(f"oracle model indices must be < {self.M} (-1: no model)")
         self.reset(seed)
 
     def reset(self, seed: int | np.random.Generator = 0) -> None:
@@ -122,7 +126,7 @@ class MultiModelFilter:
         self.selected = -1
         self.last_pose: np.ndarray | None = None
         self.last_latent: np.ndarray | None = None
-        self.policies = policies_for(self.spec, self.config)
+        self.policies = policies_for(self.spec, self.config, self.oracle)
 
     def _observation(self, feature: np.ndarray | None) -> np.ndarray | None:
         if feature is None:
@@ -138,17 +142,23 @@ class MultiModelFilter:
     ) -> tuple[torch.Tensor, np.ndarray, np.ndarray, bool]:
         """Steps 1-3 of one frame: (x, mid, logc, respread); logc all -inf without ``f``."""
         ssm, rng, switch = self.ssm, self.rng, self.policies.switch
+        held = None
+        if isinstance(self.policies.selection, OracleSelection):
+            self.policies.selection.t = self.t
+            held = self.policies.selection.model_at(self.t)
         if f is None:
             if switch is not None:
                 switch.forget()
             x, mid = ssm.spread(self.P, rng)
             return x, mid, np.full(self.P, -np.inf), True  # no evidence (uninformative later)
-        if self.x is None:
+        if held is not None and (self.x is None or np.any(self.mid != held)):
+            x, mid = ssm.spread(self.P, rng, only=held)  # the true action changed
+        elif self.x is None:
             x, mid = ssm.spread(self.P, rng)
         else:
             x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng)
-            if ssm.portals:
-                x, mid = ssm.portal_moves(x, mid, rng)
+            if ssm.portals and held is None:
+                x, mid = ssm.portal_moves(x, mid, rng, f)
         logc = ssm.log_weight(x, mid, f)
         if not np.isfinite(logc).any():
             if switch is not None:
@@ -206,6 +216,7 @@ def track(
     progress: Callable[[int, int], Any] | None = None,
     keep_particles: bool = False,
     collectors: Sequence[Collector] = (),
+    oracle: Sequence[int] | None = None,
 ) -> TrackResult:
     """Track a sequence of raw features with a model bank (M1-M5).
 
@@ -221,6 +232,8 @@ def track(
     keep_particles : keep every frame's particles (T, P, d), their model (T, P) and log
         likelihood (T, P) in the result, for logging
     collectors : further ``tracker.collectors.Collector`` s that see every frame's estimate
+    oracle : (T,) the true action's model index per frame (-1: the action has no model): the
+        oracle-selection track of the error budget (``tracker.policies.OracleSelection``)
 
     Returns
     -------
@@ -229,7 +242,9 @@ def track(
     F = np.asarray(features_raw, dtype=np.float64)
     if F.ndim != 2 or len(F) == 0:
         raise ValueError(f"features must be (T, F) with T >= 1, got {F.shape}")
-    flt = MultiModelFilter(bank, method, config, seed)
+    if oracle is not None and len(oracle) != len(F):
+        raise ValueError(f"oracle has {len(oracle)} frames, the features {len(F)}")
+    flt = MultiModelFilter(bank, method, config, seed, oracle=oracle)
     ok = np.array([observation_ok(row) for row in F])
     Fn = np.zeros_like(F)
     if ok.any():

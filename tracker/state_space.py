@@ -86,6 +86,11 @@ class LatentModel:
         self.portal_latent_np = np.where(has[:, None], lat, 0.0)
         self.has_portals = bool(np.any(self.portal_model >= 0))
         self.scale = self._scale(g, config.diffusion_scale)
+        # the samples a spread starts from (``config.spread_samples``); all when none is real
+        synth = getattr(am, "sample_is_synthetic", None)
+        synth = np.zeros(self.n, bool) if synth is None else np.asarray(synth, bool).reshape(-1)
+        real = np.flatnonzero(~synth) if config.spread_samples == "real" else np.arange(self.n)
+        self.spread_rows = real if len(real) else np.arange(self.n)
         self.obs = ModelLikelihood(self.pred, dtype, device)
         # set by BankStateSpace: the portal targets as a tensor, and their variance s_n^2 in
         # the target model (zero when the state space does not move particles)
@@ -172,16 +177,22 @@ class BankStateSpace:
 
     # -- step 1 ----------------------------------------------------------------------------
 
-    def spread(self, n: int, rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
-        """Step 1: n particles over all models, at random training latents plus diffusion."""
-        base, rem = divmod(n, self.M)
-        per = np.full(self.M, base, dtype=np.int64)
-        per[rng.permutation(self.M)[:rem]] += 1
+    def spread(self, n: int, rng: np.random.Generator,
+               only: int | None = None) -> tuple[torch.Tensor, np.ndarray]:
+        """Step 1: n particles split evenly over all models (or all in model ``only``), each
+        at a random training latent of its model (``config.spread_samples``) plus diffusion."""
+        if only is None:
+            base, rem = divmod(n, self.M)
+            per = np.full(self.M, base, dtype=np.int64)
+            per[rng.permutation(self.M)[:rem]] += 1
+        else:
+            per = np.zeros(self.M, dtype=np.int64)
+            per[only] = n
         xs, mids = [], []
         for k, m in enumerate(self.models):
             if per[k] == 0:
                 continue
-            rows = rng.integers(0, m.n, size=per[k])
+            rows = m.spread_rows[rng.integers(0, len(m.spread_rows), size=per[k])]
             noise = rng.standard_normal((per[k], self.d))
             xs.append(m.X_np[rows] + self.config.spread_diffusion * m.scale * noise)
             mids.append(np.full(per[k], k, dtype=np.int64))
@@ -231,17 +242,19 @@ class BankStateSpace:
         x, mid = self.drift(x, mid, self.resample(logw, rng))
         return self.diffuse(x, mid, rng), mid
 
-    def portal_moves(self, x: torch.Tensor, mid: np.ndarray,
-                     rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
+    def portal_moves(self, x: torch.Tensor, mid: np.ndarray, rng: np.random.Generator,
+                     f: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
         """Step 2, Sec. 4.3: moves between models through the synthesized samples.
 
         A particle whose nearest training sample (Euclidean, in its model's latent space) has
         a portal moves to the portal's target model n, exactly at the portal's target latent,
-        with probability exp(-s_n^2) / (exp(-s_m^2) + exp(-s_n^2)), s_m^2 its predictive
-        variance at its place in m and s_n^2 that of the target latent in n. Only the
-        candidates need s_m^2; the targets' s_n^2 are precomputed. Returns x, mid re-sorted by
-        model.
+        with probability 1 / (1 + exp(e_n - e_m)). ``config.portal_rule`` "variance" (the
+        paper): e = the predictive variance s^2, the particle's at its place in m and the
+        target latent's in n (precomputed); "likelihood" (default): e = -log c of Eq. 1 on the
+        frame ``f`` (so the move follows the evidence; without ``f`` the variance rule
+        applies). Returns x, mid re-sorted by model.
         """
+        by_evidence = self.config.portal_rule == "likelihood" and f is not None
         u = rng.random(len(mid))
         b = self.bounds(mid)
         x = x.clone()
@@ -256,10 +269,24 @@ class BankStateSpace:
             if cand.size == 0:
                 continue
             xc = x[lo:hi][torch.as_tensor(cand, device=self.device)]
-            s_m = _call(m.pred.variance, xc, self.dtype).reshape(-1).double().cpu().numpy()
-            s_n = m.portal_var[torch.as_tensor(nn[cand])].double().cpu().numpy()
-            # exp(-s_n)/(exp(-s_m)+exp(-s_n)) = 1/(1+exp(s_n-s_m)), overflow-free
-            p_move = 0.5 * (1.0 + np.tanh(0.5 * (s_m - s_n)))
+            if by_evidence:
+                e_m = -m.obs.log_c(xc, f, self.config.w_v, self.config.w_o)
+                e_n = np.empty(len(cand))
+                tl = m.portal_latent[torch.as_tensor(nn[cand], device=self.device)]
+                for n in np.unique(target[cand]):
+                    r = np.flatnonzero(target[cand] == n)
+                    e_n[r] = -self.models[n].obs.log_c(tl[torch.as_tensor(r, device=self.device)],
+                                                       f, self.config.w_v, self.config.w_o)
+                # a side without a finite likelihood never attracts the particle
+                with np.errstate(invalid="ignore"):
+                    diff = np.nan_to_num(np.where(np.isfinite(e_m), e_m, np.inf)
+                                         - np.where(np.isfinite(e_n), e_n, np.inf),
+                                         nan=0.0, posinf=50.0, neginf=-50.0)
+            else:
+                s_m = _call(m.pred.variance, xc, self.dtype).reshape(-1).double().cpu().numpy()
+                diff = s_m - m.portal_var[torch.as_tensor(nn[cand])].double().cpu().numpy()
+            # exp(-e_n)/(exp(-e_m)+exp(-e_n)) = 1/(1+exp(e_n-e_m)), overflow-free
+            p_move = 0.5 * (1.0 + np.tanh(0.5 * diff))
             go = cand[u[lo:hi][cand] < p_move]
             if go.size == 0:
                 continue

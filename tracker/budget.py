@@ -1,0 +1,132 @@
+"""The error budget of issue 11 §1: where a track's millimetres come from.
+
+For a test sequence with ground truth, four figures per frame, each root-relative and
+heading-free joint RMS (mm) on the test subject's skeleton, like ``tracker.metrics.pose_error``:
+
+- representation floor (``representation_floor_mm``): the nearest training pose, any action;
+- model floor (``model_floor_mm``): the pose a bank can express nearest to the truth, the
+  ``pose_mean`` f_O^P of the true action's model at the best latent point, found by a short
+  optimization (Adam on the latent, from the training latent whose pose is nearest);
+- oracle selection (``tracker.smc.track(..., oracle=labels)``): the same filter with its
+  particles held in the true action's model, which separates choosing the model from
+  tracking within it;
+- the method itself.
+
+The experiment assembles them, per sequence, into its "where the error comes from" table.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from hulltrack.motion.skeleton import (
+    N_JOINTS,
+    PARENTS,
+    Skeleton,
+    forward_kinematics,
+    remove_heading,
+)
+
+__all__ = ["model_floor_mm", "representation_floor_mm", "torch_positions"]
+
+
+def _rotvec_to_matrix(r: torch.Tensor) -> torch.Tensor:
+    """(..., 3) rotation vectors -> (..., 3, 3) (Rodrigues; smooth at 0 through the series)."""
+    th2 = (r * r).sum(-1, keepdim=True)[..., None]
+    th = torch.sqrt(th2.clamp_min(1e-24))
+    small = th2 < 1e-8
+    a = torch.where(small, 1 - th2 / 6, torch.sin(th) / th)
+    b = torch.where(small, 0.5 - th2 / 24, (1 - torch.cos(th)) / th2.clamp_min(1e-24))
+    x, y, z = r.unbind(-1)
+    zero = torch.zeros_like(x)
+    K = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(*r.shape[:-1], 3, 3)
+    eye = torch.eye(3, dtype=r.dtype, device=r.device).expand_as(K)
+    return eye + a * K + b * (K @ K)
+
+
+def torch_positions(offsets: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+    """Differentiable ``motion.skeleton.forward_kinematics``: (P, 51) -> (P, 17, 3), root 0."""
+    R = _rotvec_to_matrix(poses.reshape(-1, N_JOINTS, 3))
+    glob: list[torch.Tensor] = []
+    pos: list[torch.Tensor] = []
+    for j, p in enumerate(PARENTS):
+        if p < 0:
+            glob.append(R[:, j])
+            pos.append(offsets[j].expand(len(poses), 3))
+        else:
+            glob.append(glob[p] @ R[:, j])
+            pos.append(pos[p] + glob[p] @ offsets[j])
+    return torch.stack(pos, 1)
+
+
+def representation_floor_mm(train_poses: np.ndarray, skeleton: Skeleton,
+                            true_poses: np.ndarray) -> np.ndarray:
+    """(T,) RMS (mm) of the training pose nearest to each true frame (any action), on the
+    test subject's skeleton (the experiment's "nearest training pose" column)."""
+    from scipy.spatial.distance import cdist
+
+    pt = forward_kinematics(skeleton, remove_heading(true_poses)).reshape(len(true_poses), -1)
+    pr = forward_kinematics(skeleton, remove_heading(np.asarray(train_poses)))
+    d2 = cdist(pt, pr.reshape(len(pr), -1), "sqeuclidean").min(axis=1) / N_JOINTS
+    return 1000.0 * np.sqrt(d2)
+
+
+def model_floor_mm(gpdm: Any, skeleton: Skeleton, true_poses: np.ndarray, steps: int = 150,
+                   lr: float | None = None, radius: float | None = 0.5
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Model floor: per frame, min over the latent x of the RMS between f_O^P(x) and the truth.
+
+    Starts from the training latent whose mean pose is nearest to the truth (joint
+    positions), then ``steps`` Adam steps on all frames at once (the frames are independent,
+    so the summed objective has a per-frame gradient). ``lr`` defaults to a tenth of the
+    median step s between consecutive training latents. The figure is an upper bound on the
+    true floor (a local optimum), and never above the start.
+
+    **Decided** (``radius``, default 0.5): x is kept within ``radius * s`` of its nearest
+    training latent (projected after every step). Unconstrained, the nearly noise-free pose
+    GP (noise ratio ~1e-5, long length-scale) extrapolates into any pose: on the demo it
+    reaches 0.5 mm of every test frame at latents where the feature GP's variance is ~1, which
+    no particle with Eq. 1 weights occupies. ``radius=None`` drops the constraint.
+
+    Returns
+    -------
+    (T,) mm per frame and (T, d) the latent points found.
+    """
+    pred = gpdm.predictor(torch.float64)
+    X = torch.as_tensor(np.asarray(gpdm.X), dtype=torch.float64)
+    off = torch.as_tensor(skeleton.offsets, dtype=torch.float64)
+    truth = torch.as_tensor(forward_kinematics(skeleton, remove_heading(true_poses)))
+    T = len(truth)
+
+    with torch.no_grad():
+        pX = torch_positions(off, pred.pose_mean(X)).reshape(len(X), -1)
+        d = torch.cdist(truth.reshape(T, -1), pX)
+        x0 = X[d.argmin(1)].clone()
+    steps_len = torch.linalg.norm(X[1:] - X[:-1], dim=1)
+    if not len(steps_len):
+        steps_len = torch.ones(1, dtype=torch.float64)
+    if lr is None:
+        lr = 0.1 * float(steps_len.median())
+    x = x0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=lr)
+    best = x0.clone()
+    with torch.no_grad():
+        best_e = ((torch_positions(off, pred.pose_mean(x0)) - truth) ** 2).sum(-1).mean(-1)
+    for _ in range(steps):
+        opt.zero_grad()
+        e = ((torch_positions(off, pred.pose_mean(x)) - truth) ** 2).sum(-1).mean(-1)
+        with torch.no_grad():
+            better = e < best_e
+            best[better] = x.detach()[better]
+            best_e = torch.where(better, e, best_e)
+        e.sum().backward()
+        opt.step()
+        if radius is not None:
+            with torch.no_grad():
+                dx = x - X[torch.cdist(x, X).argmin(1)]
+                n = torch.linalg.norm(dx, dim=1, keepdim=True)
+                x -= dx * (1 - (radius * float(steps_len.median()) / n).clamp(max=1.0))
+    return 1000.0 * np.sqrt(best_e.numpy()), best.numpy()
