@@ -134,7 +134,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", type=Path, default=None, help="shared data (../shared/data)")
     p.add_argument("--out", type=Path, default=Path("experiment_out"))
     p.add_argument("--quick", action="store_true", help="fewer frames and particles")
-    p.add_argument("--sets", default="1,2,3", help="sets to run (1,2,3)")
+    p.add_argument("--sets", default=None, help="sets to run, e.g. 2,4 (default: all)")
+    p.add_argument("--protocol", choices=("paper", "loso", "both"), default="both",
+                   help="training protocol: the paper's, leave-one-subject-out, or both")
+    p.add_argument("--jobs", type=int, default=2,
+                   help="worker processes (default 2: the 2 cores the time budget assumes)")
 
     p = sub.add_parser("demo", help="the whole pipeline on the built-in procedural studio")
     p.add_argument("--out", type=Path, default=Path("demo_out"))

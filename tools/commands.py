@@ -139,7 +139,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick,
-                   sets=[int(s) for s in args.sets.split(",")])
+                   sets=None if args.sets is None else [int(s) for s in args.sets.split(",")],
+                   protocol=args.protocol, jobs=args.jobs)
     return 0
 
 

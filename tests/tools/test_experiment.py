@@ -9,16 +9,11 @@ import pytest
 
 from hulltrack.motion.procedural import transition_intervals
 from hulltrack.motion.registry import METHODS
+from hulltrack.tools.experiment.budget import check_targets, combine
 from hulltrack.tools.experiment.floors import nearest_pose_mm
 from hulltrack.tools.experiment.plot import Figure14, plot_figure14
 from hulltrack.tools.experiment.records import Record
-from hulltrack.tools.experiment.report import (
-    check_targets,
-    combine,
-    format_markdown,
-    load_results,
-    write_results,
-)
+from hulltrack.tools.experiment.report import format_markdown, load_results, write_results
 from hulltrack.tools.experiment.sets import Clip, define_sets, load_spec, set_files
 from hulltrack.tools.experiment.sources import MotionSource
 from hulltrack.tools.io.jsonio import to_jsonable
@@ -32,24 +27,28 @@ def source(shared_data):
 @pytest.mark.parametrize("quick", [False, True])
 def test_sets_resolve_to_existing_files_and_windows(shared_data, source, quick):
     sets = define_sets(quick)
-    assert sorted(sets) == [1, 2, 3]
+    assert sorted(sets) == [1, 2, 3, 4]
     files = set_files(sets, shared_data)
     assert files and all(p.is_file() for p in files), [p for p in files if not p.is_file()]
     for n, s in sets.items():
-        # every action is trained and tested alone (T1); every clip is one of the set's actions
+        # every action is trained; sets 1-3 test each alone (T1); Set 4's test routine lacks
+        # some of the training routine's actions
         assert set(s.train) == set(s.actions), n
-        assert {q.clips[0].action for q in s.of("T1")} == set(s.actions), n
+        t1 = {q.clips[0].action for q in s.of("T1")}
+        assert t1 == set(s.actions) if n < 4 else t1 <= set(s.actions), n
         assert all(len(q.clips) == 1 for q in s.of("T1"))
         assert s.of("T2"), n
         for q in s.sequences:
-            assert {c.action for c in q.clips} <= set(s.actions), q.name
+            assert {c.action for c in q.clips if c.action} <= set(s.actions), q.name
         # no test window is a training window
         train_keys = {c.key for cs in s.train.values() for c in cs}
         assert not train_keys & {c.key for q in s.sequences for c in q.clips}
         for c in [c for cs in s.train.values() for c in cs] + [c for q in s.sequences
                                                                for c in q.clips]:
-            m = source.clip(c)  # raises for a window outside the file
-            assert len(m) >= 30 and m.labels == [c.action] * len(m)
+            m = source.clip(c)  # raises for a window outside the file (or of other labels)
+            assert len(m) >= 30
+            if c.action is not None:
+                assert m.labels == [c.action] * len(m)
             if c.max_frames is not None:
                 assert len(m) <= c.max_frames
     # names are unique within each set
@@ -109,20 +108,32 @@ def _fake_results() -> dict:
         "per_sequence": {"volume": {"2": {"T2_x": {m: {"rms_mm": 1.0, "frames": 100}
                                                    for m in METHODS}}}},
     }
-    results["targets"] = check_targets(results)
+    results["targets"] = check_targets(results, paper=load_spec().paper)
     return results
 
 
-def test_targets_are_checked_against_the_paper():
+def test_targets_are_checked_on_every_t2_row():
     (t,) = _fake_results()["targets"]
     assert t["row"] == "Set2 T2" and t["M5_lowest"] and t["lowest"] == "M5"
     assert t["M5_below_M3_pct"] == pytest.approx(100 * (1 - 31.5 / 44.0))
-    assert t["M5_at_least_25pct_below_M3"] is True  # 28% below
+    assert t["M5_below_M3"] is True  # 28% below, target 20%
     assert t["M5_at_or_below_paper"] is False  # 31.5 > 25
+    # no floor and no model floor in the fake results: those targets cannot be judged
+    assert t["M5_near_floor"] is None and t["M5_near_model_floor"] is None
+    assert t["M5_selects"] is False  # 75% away from transitions, target 90%
     worse = _fake_results()
     worse["tables"]["volume"]["Set2 T2"]["M4"] = 30.0
-    (t,) = check_targets(worse)
+    worse["reference"] = {"Set2 T2": 30.0}
+    worse["budget"] = {"paper": {"volume": {"Set2 T2": {"model_floor": 25.0}}}}
+    (t,) = check_targets(worse, paper=load_spec().paper)
     assert not t["M5_lowest"] and t["lowest"] == "M4"
+    assert t["M5_over_nearest_pose"] == pytest.approx(1.05) and t["M5_near_floor"] is True
+    assert t["M5_over_model_floor"] == pytest.approx(1.26) and t["M5_near_model_floor"] is False
+    # a set outside below_m3_sets is not held to the M3 target
+    other = _fake_results()
+    other["tables"]["volume"] = {"Set1 T2": other["tables"]["volume"]["Set2 T2"]}
+    (t,) = check_targets(other)
+    assert t["row"] == "Set1 T2" and t["M5_below_M3"] is None
 
 
 def test_tables_markdown_and_json_round_trip(tmp_path):
@@ -165,10 +176,12 @@ def test_combine_pools_frames():
 def test_choose_sets():
     spec = load_spec()
     assert spec.choose_sets([1, 2, 3], quick=False) == [2, 1, 3]
+    assert spec.choose_sets(None, quick=False) == [2, 1, 3, 4]
     assert spec.choose_sets([1, 2, 3], quick=True) == [2]
+    assert spec.choose_sets(None, quick=True) == [2, 4]  # quick.sets
     assert spec.choose_sets([3, 1], quick=True) == [3]
     with pytest.raises(ValueError, match="unknown set"):
-        spec.choose_sets([4], quick=False)
+        spec.choose_sets([5], quick=False)
 
 
 def test_figure14_png(tmp_path):
@@ -194,3 +207,31 @@ def test_nearest_pose_reference_known_answers():
     np.testing.assert_allclose(one, ref.per_frame_mm, rtol=1e-9)
     # more candidates never increase it
     assert np.all(nearest_pose_mm(jog.poses, walk) <= one + 1e-9)
+
+
+def test_set4_routine_keeps_the_datas_labels(source):
+    s = define_sets()[4]
+    (real,) = s.of("T2")
+    motion, built = source.sequence(real)
+    assert real.kind == "real" and built["windows"] == [] and len(motion) == 617
+    runs = [motion.labels[0]] + [b for a, b in zip(motion.labels, motion.labels[1:]) if a != b]
+    assert runs == ["jumpjack", "twist", "kneeraise", "squat", "jog"]  # data README 2b
+    assert "squat" not in s.actions  # 13_31, the training routine, has no squat
+    # a training window must hold its action only (13_30's twist starts at frame 54)
+    asf = "mocap/cmu/035/35.asf"
+    with pytest.raises(ValueError, match="13_30.amc.*labelled jumpjack"):
+        source.clip(Clip("mocap/cmu/013/13_30.amc", "twist", 40, 70, skeleton=asf))
+    assert set(source.clip(Clip("mocap/cmu/013/13_30.amc", "twist", 60, 70,
+                                skeleton=asf)).labels) == {"twist"}
+
+
+@pytest.mark.parametrize("jobs", [1, 2])
+def test_workers_give_the_calls_results_in_order(jobs):
+    from hulltrack.tools.experiment.jobs import Workers
+
+    with Workers(jobs) as w:
+        assert w.map(divmod, [(7, 2), (9, 4), (1, 5)]) == [(3, 1), (2, 1), (0, 1)]
+        with pytest.raises(ZeroDivisionError):
+            w.map(divmod, [(1, 1), (1, 0)])
+    with pytest.raises(ValueError, match="at least one job"):
+        Workers(0)

@@ -29,6 +29,11 @@ t2_clips = 2
 t2_frames = 12
 suffix = "_q"
 
+sets = [2]
+
+[quick.set.1]
+t1_frames = 0
+
 [quick.settings]
 particles = 4
 
@@ -44,11 +49,12 @@ placement = "treadmill"
 phase_search = 8
 min_pure = 2
 
-[mat_skeletons]
+[skeletons]
 "m.mat" = "m.asf"
+"mocap/cmu/013/r.amc" = "m.asf"
 
 [clip_groups]
-walks = [{ source = "m.mat", mat_clip = "w1", action = "walk", window = [0, 40] }]
+walks = [{ source = "m.mat", mat_clip = "35_01", action = "walk", window = [0, 40] }]
 
 [sequences.T1_a]
 t = "T1"
@@ -64,6 +70,11 @@ note = "crossfade"
 clips = [{ source = "a.bvh", action = "walk", window = [30, 60] }, { source = "b.bvh", action = "jog" },
          { source = "a.bvh", action = "walk", window = [60, 90] }]
 
+[sequences.T2_real]
+t = "T2"
+clips = [{ source = "mocap/cmu/013/r.amc", labels = "data", window = [0, 200] }]
+quick_window = [50, 110]
+
 [sets.1]
 title = "one"
 actions = ["walk", "jog"]
@@ -76,11 +87,28 @@ jog = [{ source = "c.bvh", action = "jog" }, { source = "d.bvh", action = "jog",
 [sets.2]
 title = "two"
 actions = ["walk", "jog"]
-sequences = ["T1_b", "T1_a", "T2_ab"]
+sequences = ["T1_b", "T1_a", "T2_ab", "T2_real"]
 
 [sets.2.train]
 walk = "walks"
 jog = [{ source = "c.bvh", action = "jog" }]
+
+[loso]
+sets = [2]
+subjects = [7, 9, 35]
+features = ["volume"]
+
+[loso.train]
+walk = [{ source = "mocap/cmu/007/07_06.bvh", action = "walk" }]
+jog = [{ source = "mocap/cmu/009/09_03.bvh", action = "jog" }]
+
+[targets]
+feature = "volume"
+below_m3 = 0.8
+below_m3_sets = [2]
+floor = 1.3
+model_floor = 1.15
+selection = 0.9
 
 [paper.volume]
 "Set1 T1" = [1, 2, 3, 4, 5]
@@ -101,24 +129,45 @@ def test_small_file_reads_as_written():
     assert spec.settings.size == (64, 48) and spec.settings.iters is None
     assert spec.quick_settings.particles == 4 and spec.quick_settings.size == (64, 48)
     s1, s2 = spec.sets[1], spec.sets[2]
-    assert [q.name for q in s2.sequences] == ["T1_b", "T1_a", "T2_ab"]  # the set's order
+    assert [q.name for q in s2.sequences] == ["T1_b", "T1_a", "T2_ab", "T2_real"]  # its order
     assert s1.sequences[0] is s2.sequences[1]  # one sequence, listed by two sets
     (walk,) = s1.train["walk"]
     assert walk.skeleton == "m.asf" and walk.files == ("m.mat", "m.asf")
     assert (s1.train["jog"][1].start, s1.train["jog"][1].stop) == (5, 50)
     assert s2.of("T2")[0].kind == "crossfade" and s2.of("T1")[0].kind == "single"
-    # the run order reads run.first from the file
+    # the run order reads run.first from the file, the quick one quick.sets
     assert spec.choose_sets([1, 2], quick=False) == [2, 1]
     assert spec.choose_sets([1], quick=True) == [1]
+    assert spec.choose_sets(None, quick=True) == [2]
+    # a real T2 keeps the data's labels, an .amc its stand-in skeleton
+    (real,) = s2.sequences[3].clips
+    assert s2.sequences[3].kind == "real" and real.action is None
+    assert real.skeleton == "m.asf" and s2.sequences[3].quick_window == (50, 110)
+    assert (real.cmu_subject, walk.cmu_subject, s1.train["jog"][0].cmu_subject) == (13, 35, None)
+    # the LOSO data and the targets
+    assert spec.loso.sets == (2,) and spec.loso.subjects == (7, 9, 35)
+    assert [c.cmu_subject for c in spec.loso.pool(s2)["walk"]] == [35, 7]
+    assert spec.targets.below_m3_sets == (2,) and spec.targets.selection == pytest.approx(0.9)
 
 
 def test_quick_trim_follows_the_rules():
     spec = parse_spec(SMALL, "small.toml")
     q = spec.sets_for(quick=True)[2]
     assert all(len(cs) <= 1 and all(c.max_frames == 20 for c in cs) for cs in q.train.values())
-    assert [s.name for s in q.sequences] == ["T1_b_q", "T1_a_q", "T2_ab_q"]
+    assert [s.name for s in q.sequences] == ["T1_b_q", "T1_a_q", "T2_ab_q", "T2_real_q"]
     assert [c.max_frames for c in q.sequences[2].clips] == [12, 12]  # first 2 clips
+    # a real T2 is cut to its quick window, not trimmed
+    (real,) = q.sequences[3].clips
+    assert (real.start, real.stop, real.max_frames) == (50, 110, None)
     assert Clip("a", "walk", max_frames=9).trimmed(12).max_frames == 9  # never longer
+    # a set's own rules: no T1 in set 1
+    assert not spec.sets_for(quick=True)[1].of("T1")
+    # the LOSO pool: at most train_clips clips per subject, each trimmed
+    pool = spec.loso_for(quick=True).train
+    assert all(c.max_frames == 20 for cs in pool.values() for c in cs)
+    two = (Clip("mocap/cmu/007/a.bvh", "walk"), Clip("mocap/cmu/007/b.bvh", "walk"),
+           Clip("mocap/cmu/008/c.bvh", "walk"))
+    assert [c.source[-5:] for c in spec.quick.trim_pool(two, 2)] == ["a.bvh", "c.bvh"]
 
 
 BAD = [
@@ -142,6 +191,30 @@ BAD = [
      '[sets.2.train]\nwalk = "walks"', "sets.2.train.jog"),
     ('jog = [{ source = "c.bvh", action = "jog" }]', 'jog = [{ source = "c.bvh", action = "walk" }]',
      "sets.2.train.jog"),
+    # the new entries: data labels, quick windows, LOSO, targets, per-set quick rules
+    ('labels = "data"', 'labels = "video"', "sequences.T2_real.clips[0].labels"),
+    ('labels = "data"', 'labels = "data", action = "walk"', "sequences.T2_real.clips[0].action"),
+    ('action = "walk", window = [0, 30] }]', 'labels = "data" }]',
+     "sequences.T1_a.clips[0].labels"),
+    ('jog = [{ source = "c.bvh", action = "jog" }]', 'jog = [{ source = "c.bvh", labels = "data" }]',
+     "sets.2.train.jog[0].labels"),
+    ("quick_window = [50, 110]", "quick_window = [150, 250]", "sequences.T2_real.quick_window"),
+    ('t = "T1"\nclips = [{ source = "b.bvh", action = "jog" }]',
+     't = "T1"\nquick_window = [0, 5]\nclips = [{ source = "b.bvh", action = "jog" }]',
+     "sequences.T1_b.quick_window"),
+    ('"mocap/cmu/009/09_03.bvh"', '"b.bvh"', "loso.train.jog[0]"),  # a test file
+    ('"mocap/cmu/009/09_03.bvh"', '"mocap/cmu/002/02_09.bvh"', "loso.train.jog[0]"),  # subject
+    ('walk = [{ source = "mocap/cmu/007/07_06.bvh", action = "walk" }]',
+     'stride = [{ source = "mocap/cmu/007/07_06.bvh", action = "stride" }]', "loso.train.stride"),
+    ("sets = [2]\nsubjects", "sets = [5]\nsubjects", "loso.sets[0]"),
+    ('features = ["volume"]\n\n[loso.train]', 'features = ["depth"]\n\n[loso.train]',
+     "loso.features[0]"),
+    ("selection = 0.9", "selection = 90", "targets.selection"),
+    ("floor = 1.3", "floor = -1", "targets.floor"),
+    ("[quick.set.1]", "[quick.set.6]", "quick.set.6"),
+    ("[quick.set.1]\nt1_frames = 0", "[quick.set.1]\nsuffix = 0", "quick.set.1.suffix"),
+    ("sets = [2]\n\n[quick.set.1]", "sets = [3]\n\n[quick.set.1]", "quick.sets[0]"),
+    ('[skeletons]\n"m.mat"', '[mat_skeletons]\n"m.mat"', "mat_skeletons"),
 ]
 
 

@@ -1,24 +1,61 @@
-"""References of the experiment's error budget: what no method can beat on a test sequence."""
+"""The error budget's floors on one test sequence (issue 11 section 1), and which frames count.
+
+The figures themselves are ``tracker.budget``'s; here they are taken per sequence and per
+frame's true action:
+
+- ``nearest_pose_mm``: the representation floor, the nearest training pose of any action;
+- ``model_floor_mm``: the model floor of each frame's true action's model (independent bank);
+- ``scored_frames``: the frames with a model (the no-model rule of ``sets.toml``): the others
+  are NaN in every figure of the sequence, and left out of its RMS and selection.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
-from scipy.spatial.distance import cdist
 
-from hulltrack.motion.skeleton import N_JOINTS, Motion, forward_kinematics, remove_heading
+from hulltrack.motion.bank import ModelBank
+from hulltrack.motion.skeleton import Motion
+from hulltrack.tracker.budget import model_floor_mm as _model_floor
+from hulltrack.tracker.budget import representation_floor_mm
 
-__all__ = ["nearest_pose_mm"]
+__all__ = ["model_floor_mm", "nearest_pose_mm", "scored_frames"]
 
 
-def nearest_pose_mm(train_poses: np.ndarray, test: Motion) -> np.ndarray:
+def scored_frames(labels: Sequence[str], actions: Sequence[str]) -> np.ndarray:
+    """(T,) bool: the frames whose true action is one of ``actions`` (has a model)."""
+    return np.isin(np.asarray(list(labels), dtype=object), list(actions))
+
+
+def nearest_pose_mm(train_poses: np.ndarray, test: Motion,
+                    scored: np.ndarray | None = None) -> np.ndarray:
     """(T,) per-frame RMS joint error (mm) of the training pose nearest to each test frame.
 
     A reference, not a method: the error left if the tracker picked, at every frame, the best
-    of the set's training poses (any action), on the test subject's skeleton, root-relative and
-    heading-free like ``tracker.metrics.pose_error``. The GPDM's mean poses can interpolate
-    between training poses, but far from this the appearance is what misleads the tracker.
+    of the training poses (any action), on the test subject's skeleton, root-relative and
+    heading-free (``tracker.budget.representation_floor_mm``). ``scored``: NaN elsewhere.
     """
-    pt = forward_kinematics(test.skeleton, remove_heading(test.poses)).reshape(len(test), -1)
-    pr = forward_kinematics(test.skeleton, remove_heading(np.asarray(train_poses)))
-    d2 = cdist(pt, pr.reshape(len(pr), -1), "sqeuclidean").min(axis=1) / N_JOINTS
-    return 1000.0 * np.sqrt(d2)
+    out = representation_floor_mm(np.asarray(train_poses), test.skeleton, test.poses)
+    return out if scored is None else np.where(scored, out, np.nan)
+
+
+def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]) -> np.ndarray:
+    """(T,) per-frame model floor (mm): the pose of the true action's model nearest to the
+    truth (``tracker.budget.model_floor_mm``, its defaults); NaN where the frame's action has
+    no model in the independent ``bank``.
+
+    The floor of a frame depends on its own truth and its action's model only, so the frames
+    of each action are optimized together.
+    """
+    if bank.kind != "independent":
+        raise ValueError(f"the model floor needs an independent bank, not {bank.kind!r}")
+    labels = np.asarray(list(labels), dtype=object)
+    if len(labels) != len(test):
+        raise ValueError(f"{len(labels)} labels for the {len(test)} frames of {test.name!r}")
+    out = np.full(len(test), np.nan)
+    for model in bank.models:
+        at = labels == model.name
+        if at.any():
+            out[at] = _model_floor(model.gpdm, test.skeleton, test.poses[at])[0]
+    return out

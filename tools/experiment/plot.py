@@ -1,4 +1,5 @@
-"""Figure 14: the methods' per-frame errors over one T2 sequence, transitions shaded."""
+"""The experiment's figures: Figure 14 (the methods' per-frame errors over one T2 sequence,
+transitions shaded) and the error budget per set (``budget.png``)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from hulltrack.tools.io.atomic import atomic_path
 
-__all__ = ["Figure14", "plot_figure14"]
+__all__ = ["Figure14", "plot_budget", "plot_figure14"]
 
 # M1/M2 (one model of all actions) dotted, M3/M4 (independent models) dashed, M5 solid
 _STYLES = {"M1": ("tab:gray", ":"), "M2": ("tab:olive", ":"), "M3": ("tab:blue", "--"),
@@ -44,12 +45,30 @@ class Figure14:
                 "labels": list(self.labels), "per_frame_mm": dict(self.per_frame_mm)}
 
 
-def plot_figure14(figure: Figure14, path: Path, title: str | None = None) -> Path:
-    """Write ``figure`` as a PNG to ``path`` (atomically); ``title``: None for its own."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")  # no display; chosen here, not on import, so importing is free
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    """``fig`` as a PNG at ``path`` (atomically), and closed."""
+    plt = _pyplot()
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_figure14(figure: Figure14, path: Path, title: str | None = None) -> Path:
+    """Write ``figure`` as a PNG to ``path`` (atomically); ``title``: None for its own."""
+    plt = _pyplot()
 
     per_frame, labels = figure.per_frame_mm, list(figure.labels)
     fig, ax = plt.subplots(figsize=(10, 4.4), dpi=120)
@@ -74,10 +93,50 @@ def plot_figure14(figure: Figure14, path: Path, title: str | None = None) -> Pat
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8, ncol=len(per_frame),
               frameon=False)
     fig.tight_layout()
-    path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png")
-    finally:
-        plt.close(fig)
-    return path
+    return _save(fig, path)
+
+
+# the budget's bars, floor to method: (key in a budget row, legend, colour)
+_BARS = (("nearest_pose", "nearest training pose", "0.75"),
+         ("model_floor", "model floor", "tab:green"),
+         ("oracle", "oracle selection", "tab:purple"),
+         ("M5", "M5", "tab:red"))
+
+
+def plot_budget(results: dict, path: Path) -> Path | None:
+    """The error budget per set (``results["budget"]``, the JSON form) as grouped bars, one
+    panel per protocol and feature: per row (set, T) the nearest training pose, the model
+    floor, the oracle-selection track, M5 and the best of M1-M4 (named under its bar).
+    Returns ``path``, or None when there is no budget yet."""
+    panels = [(p, f, table) for p, by_f in results.get("budget", {}).items()
+              for f, table in by_f.items() if table]
+    if not panels:
+        return None
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 3.6 * len(panels)), dpi=110,
+                             squeeze=False)
+    width = 0.16
+    for ax, (protocol, feature, table) in zip(axes[:, 0], panels):
+        rows = list(table)
+        x = np.arange(len(rows))
+        for k, (key, label, color) in enumerate(_BARS):
+            vals = [table[r].get(key) for r in rows]
+            ax.bar(x + (k - 2) * width, [np.nan if v is None else v for v in vals], width,
+                   label=label, color=color)
+        best = []
+        for r in rows:
+            have = {m: table[r][m] for m in ("M1", "M2", "M3", "M4")
+                    if table[r].get(m) is not None}
+            best.append(min(have, key=have.get) if have else None)
+        ax.bar(x + 2 * width, [np.nan if b is None else table[r][b] for r, b in zip(rows, best)],
+               width, label="best of M1-M4", color="tab:blue")
+        for xi, b, r in zip(x, best, rows):
+            if b is not None:
+                ax.text(xi + 2 * width, table[r][b], b, ha="center", va="bottom", fontsize=7)
+        ax.set_xticks(x, rows)
+        ax.set_ylabel("RMS joint error (mm)")
+        ax.set_title(f"Where the error comes from: {feature}, {protocol} protocol", fontsize=10)
+        ax.legend(fontsize=7, ncol=5, loc="upper left", frameon=False)
+        ax.set_ylim(0, ax.get_ylim()[1] * 1.15)
+    fig.tight_layout()
+    return _save(fig, path)

@@ -1,22 +1,39 @@
 """What a run produces, one record per test sequence and estimate; reports are built from them.
 
 ``SequenceInfo``: how a test sequence was built (its clips, offsets, transition windows and
-capture). ``Record``: one estimate of one test sequence's poses, either a method's track
-(M1-M5, with a feature type) or a reference of the error budget (``NEAREST_POSE``, which
-needs no features). An error budget adds references as more records with their own
-``method`` names; a protocol other than the paper's sets ``protocol``.
+capture). ``Record``: one estimate of one test sequence's poses: a method's track (M1-M5,
+with a feature type) or one of the error budget's figures (issue 11 section 1):
+``NEAREST_POSE`` (the representation floor, no features), ``MODEL_FLOOR`` (the independent
+bank's model floor) and ``ORACLE`` (the M5 filter with its particles held in the true
+action's model). Frames whose action has no model in the record's banks are NaN in
+``per_frame_mm`` and counted in ``no_model``; ``protocol`` and ``group`` say which training
+the record's banks had.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["NEAREST_POSE", "Record", "SequenceInfo"]
+from hulltrack.tracker.metrics import transition_mask
+
+__all__ = ["BUDGET", "MODEL_FLOOR", "NEAREST_POSE", "ORACLE", "SELECTION_MARGIN", "Record",
+           "SequenceInfo", "selection_accuracy"]
 
 NEAREST_POSE = "nearest_pose"
 """The ``method`` of the nearest-training-pose reference (``floors.nearest_pose_mm``)."""
+MODEL_FLOOR = "model_floor"
+"""The ``method`` of the model floor (``floors.model_floor_mm``)."""
+ORACLE = "oracle"
+"""The ``method`` of the oracle-selection track (``tools.pipeline.track(oracle=True)``)."""
+BUDGET = (NEAREST_POSE, MODEL_FLOOR, ORACLE)
+"""The error budget's figures beside the methods, in the budget table's order."""
+
+SELECTION_MARGIN = 15
+"""Frames either side of a change of label left out of "away from transitions" (as
+``tools.pipeline.evaluate``)."""
 
 
 @dataclass(frozen=True)
@@ -36,19 +53,38 @@ class SequenceInfo:
     labels: tuple[str, ...] = field(default=(), repr=False)
 
     def to_dict(self) -> dict:
+        actions = dict.fromkeys(self.labels)
         return {"t": self.t, "kind": self.kind, "frames": self.frames, "note": self.note,
                 "clips": list(self.clips), "transitions": [list(w) for w in self.transitions],
-                "transition_frames": self.transition_frames, "capture": self.capture}
+                "transition_frames": self.transition_frames, "capture": self.capture,
+                "frames_per_action": {a: self.labels.count(a) for a in actions}}
+
+
+def selection_accuracy(selected: Sequence[str], labels: Sequence[str], scored: np.ndarray,
+                       margin: int = 0) -> float | None:
+    """Fraction of the ``scored`` frames whose selected action is the true one; ``margin``:
+    frames within it of a change of the true label (``tracker.metrics.transition_mask``, on
+    every frame's label) are left out too. None when no frame is left."""
+    sel, lab = np.asarray(list(selected)), np.asarray(list(labels))
+    keep = np.asarray(scored, dtype=bool) & ~transition_mask(lab, margin)
+    return float(np.mean(sel[keep] == lab[keep])) if keep.any() else None
+
+
+def _rms(per_frame_mm: np.ndarray) -> float:
+    ok = per_frame_mm[np.isfinite(per_frame_mm)]
+    return float(np.sqrt(np.mean(np.square(ok)))) if len(ok) else float("nan")
 
 
 @dataclass(frozen=True)
 class Record:
     """One estimate of one test sequence: its per-frame RMS joint errors and selection.
 
-    feature : the feature type of the method's bank; None for a reference without features
-    rms_mm, frames : as the evaluation reports them (``tools.pipeline.evaluate``)
-    selection_accuracy(_away) : fraction of frames whose selected model is the true action
-        (all frames / away from transitions); None where it does not apply
+    feature : the feature type of the estimate's bank; None for a reference without features
+    per_frame_mm : (T,) mm, NaN on the ``no_model`` frames
+    rms_mm, frames : over the frames with a model
+    selection_accuracy(_away) : fraction of those frames whose selected model is the true
+        action (all frames / away from transitions); None where it does not apply
+    no_model : frames left out because their action has no model in the record's banks
     """
 
     set: int
@@ -64,22 +100,44 @@ class Record:
     per_action_rms_mm: dict[str, float] | None = None
     track: str | None = None
     protocol: str = "paper"
+    group: str = ""
+    no_model: int = 0
 
     @classmethod
     def reference(cls, set_: int, sequence: str, t: str, method: str,
-                  per_frame_mm: np.ndarray, protocol: str = "paper") -> Record:
-        """A reference's record from its per-frame errors."""
+                  per_frame_mm: np.ndarray, protocol: str = "paper", feature: str | None = None,
+                  group: str = "") -> Record:
+        """A budget figure's record from its per-frame errors (NaN: a frame without model)."""
         per_frame_mm = np.asarray(per_frame_mm, dtype=float)
-        return cls(set_, sequence, t, method, None, per_frame_mm,
-                   float(np.sqrt(np.mean(np.square(per_frame_mm)))), len(per_frame_mm),
-                   protocol=protocol)
+        ok = int(np.isfinite(per_frame_mm).sum())
+        return cls(set_, sequence, t, method, feature, per_frame_mm, _rms(per_frame_mm), ok,
+                   protocol=protocol, group=group, no_model=len(per_frame_mm) - ok)
 
     @classmethod
     def from_evaluation(cls, set_: int, sequence: str, t: str, method: str, feature: str,
-                        report: dict, protocol: str = "paper") -> Record:
-        """A method's record from ``tools.pipeline.evaluate``'s report of its track."""
-        return cls(set_, sequence, t, method, feature,
-                   np.asarray(report["per_frame_mm"], dtype=float), report["rms_mm"],
-                   report["frames"], report.get("selection_accuracy"),
-                   report.get("selection_accuracy_away"), report.get("per_action_rms_mm"),
-                   report.get("track"), protocol)
+                        report: dict, protocol: str = "paper", group: str = "",
+                        scored: np.ndarray | None = None,
+                        selected: Sequence[str] | None = None,
+                        labels: Sequence[str] | None = None) -> Record:
+        """A track's record from ``tools.pipeline.evaluate``'s report of it.
+
+        ``scored``: the frames with a model (None: all); where some have none, the errors of
+        the others make the RMS, and the selection is counted over them from ``selected``
+        (the track's) against ``labels`` (evaluate gives none when a label has no model).
+        """
+        per_frame = np.asarray(report["per_frame_mm"], dtype=float)
+        if scored is None or np.all(scored):
+            return cls(set_, sequence, t, method, feature, per_frame, report["rms_mm"],
+                       report["frames"], report.get("selection_accuracy"),
+                       report.get("selection_accuracy_away"), report.get("per_action_rms_mm"),
+                       report.get("track"), protocol, group)
+        scored = np.asarray(scored, dtype=bool)
+        if selected is None or labels is None:
+            raise ValueError(f"{sequence}: a record with frames without model needs the "
+                             "track's selected actions and the labels")
+        per_frame = np.where(scored, per_frame, np.nan)
+        return cls(set_, sequence, t, method, feature, per_frame, _rms(per_frame),
+                   int(scored.sum()), selection_accuracy(selected, labels, scored),
+                   selection_accuracy(selected, labels, scored, SELECTION_MARGIN),
+                   report.get("per_action_rms_mm"), report.get("track"), protocol, group,
+                   int((~scored).sum()))

@@ -1,51 +1,56 @@
 """The experiment's results: tables built from per-sequence records, targets, markdown, files.
 
 ``build_results`` pools the records of a run into the results dict (``tables.json``): the
-paper's Tables 1 and 2 (RMS over all frames of a set's T1 / T2 sequences, per method and
-feature), model selection, per-sequence values, the nearest-training-pose reference, the
-targets and the limits. ``format_markdown`` renders that dict (``tables.md``), so the
-markdown can be rebuilt from the JSON alone.
+paper's Tables 1 and 2 (RMS over all frames with a model of a set's T1 / T2 sequences, per
+method and feature, the paper's protocol), model selection, per-sequence values, the
+nearest-training-pose reference, the error budget of every protocol and the two protocols
+side by side (``budget``), the learning times, the targets and the limits.
+``format_markdown`` renders that dict (``tables.md``), so the markdown can be rebuilt from
+the JSON alone.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 
-from hulltrack.motion.registry import METHODS
+from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
+from hulltrack.tools.experiment.budget import (
+    COLUMNS,
+    budget_tables,
+    check_targets,
+    combine,
+    missed_target_notes,
+    protocol_comparison,
+    row_name,
+)
 from hulltrack.tools.experiment.plot import Figure14
-from hulltrack.tools.experiment.records import NEAREST_POSE, Record, SequenceInfo
-from hulltrack.tools.experiment.sets import T_KINDS, ExperimentSet, Settings, load_spec
+from hulltrack.tools.experiment.records import (
+    MODEL_FLOOR,
+    NEAREST_POSE,
+    ORACLE,
+    SELECTION_MARGIN,
+    Record,
+    SequenceInfo,
+)
+from hulltrack.tools.experiment.sets import T_KINDS, ExperimentSet, Settings, Targets, load_spec
 from hulltrack.tools.io.atomic import write_text
 from hulltrack.tools.io.jsonio import JSONFileError, read_json, to_jsonable, write_json
 
-__all__ = ["TARGET_ROWS", "build_results", "check_targets", "combine", "format_markdown",
-           "limits", "load_results", "write_results"]
+__all__ = ["NO_MODEL_RULE", "build_results", "format_markdown", "learning_table", "limits",
+           "load_results", "write_results"]
 
-TARGET_ROWS = ("Set2 T2", "Set3 T2")
-"""The rows whose M5 is checked against the targets (volume descriptors)."""
+NO_MODEL_RULE = (
+    "A frame whose true action has no model in the banks it is tracked with (an action missing "
+    "from the training routine, Set 4; an action that only the left-out subject performs, "
+    "LOSO) is tracked like any other, but left out of every RMS, floor and selection figure: a "
+    "user tracking an action the bank does not know expects no figure of merit for it. The "
+    "'no model' columns count those frames.")
+"""How frames without a model are treated (said in tables.md)."""
 
-
-def row_name(n: int, t: str) -> str:
-    return f"Set{n} {t}"
-
-
-def combine(records: Iterable[Record]) -> dict:
-    """RMS over all frames of several sequences' records, and the pooled accuracies.
-
-    The accuracies are weighted by frames, over the records that have one.
-    """
-    records = list(records)
-    frames = sum(len(r.per_frame_mm) for r in records)
-    sq = sum(float(np.sum(np.square(r.per_frame_mm))) for r in records)
-    out = {"rms_mm": float(np.sqrt(sq / frames)) if frames else float("nan"), "frames": frames}
-    for key in ("selection_accuracy", "selection_accuracy_away"):
-        vals = [(getattr(r, key), len(r.per_frame_mm)) for r in records]
-        ok = [(a, n) for a, n in vals if a is not None and np.isfinite(a)]
-        out[key] = (float(sum(a * n for a, n in ok) / sum(n for _, n in ok)) if ok else None)
-    return out
+_NAMES = {NEAREST_POSE: "nearest training pose", MODEL_FLOOR: "model floor",
+          ORACLE: "oracle selection"}
 
 
 def _set_results(results: dict, s: ExperimentSet, infos: list[SequenceInfo],
@@ -65,7 +70,7 @@ def _set_results(results: dict, s: ExperimentSet, infos: list[SequenceInfo],
     for feature in dict.fromkeys(r.feature for r in records if r.feature is not None):
         by_seq: dict[str, dict[str, Record]] = {}
         for r in records:
-            if r.feature == feature:
+            if r.feature == feature and r.method in METHODS:
                 by_seq.setdefault(r.sequence, {})[r.method] = r
         methods = [m for m in METHODS if any(m in ms for ms in by_seq.values())]
         table = results["tables"].setdefault(feature, {})
@@ -76,76 +81,88 @@ def _set_results(results: dict, s: ExperimentSet, infos: list[SequenceInfo],
                 continue
             cells = {m: combine(ms[m] for ms in seqs) for m in methods}
             table[row_name(n, t)] = {m: c["rms_mm"] for m, c in cells.items()} | {
-                "frames": cells[methods[0]]["frames"]}
+                "frames": cells[methods[0]]["frames"], "no_model": cells[methods[0]]["no_model"]}
             sel[row_name(n, t)] = {m: [c["selection_accuracy"], c["selection_accuracy_away"]]
                                    for m, c in cells.items()}
         results["per_sequence"].setdefault(feature, {})[str(n)] = {
-            q: {m: {"rms_mm": r.rms_mm, "frames": r.frames,
+            q: {m: {"rms_mm": r.rms_mm, "frames": r.frames, "no_model": r.no_model,
                     "selection_accuracy": r.selection_accuracy,
                     "per_action_rms_mm": r.per_action_rms_mm} for m, r in ms.items()}
             for q, ms in by_seq.items()}
 
 
+def learning_table(learning: list[dict]) -> list[dict]:
+    """The learning-time rows (issue 11 section 6): per group of banks, each bank's wall and
+    CPU seconds, and the ratio unified (M1) / independent with paths (M5), wall and CPU."""
+    unified, independent = METHOD_BANK_KIND["M1"], METHOD_BANK_KIND["M5"]
+    out = []
+    for row in learning:
+        banks = row["banks"]
+        u, i = banks.get(unified), banks.get(independent)
+        ratio = {k: (u[k] / i[k] if u and i and i[k] > 0 else None) for k in ("wall_s", "cpu_s")}
+        out.append(dict(row) | {"ratio_unified_over_independent": ratio})
+    return out
+
+
 def build_results(meta: dict, sets: list[ExperimentSet], infos: list[SequenceInfo],
                   records: list[Record], settings: Settings,
                   figure: Figure14 | None = None, paper: dict | None = None,
-                  protocol: str = "paper") -> dict:
+                  protocol: str = "paper", learning: list[dict] | None = None,
+                  groups: dict | None = None, targets: Targets | None = None) -> dict:
     """The results dict (``tables.json``) of the sets run so far, from their records.
 
     Parameters
     ----------
     meta : date, machine, settings and timing of the run (``run.run_experiment``)
     sets : the sets run, in run order
-    infos, records : the sets' sequences and every estimate of them
+    infos, records : the sets' sequences and every estimate of them (every protocol)
     figure : Figure 14's data, once drawn
     paper : the paper's tables (None: ``sets.toml``'s)
-    protocol : whose records the tables pool
+    protocol : whose records Tables 1 and 2, the selection and the targets pool
+    learning : the banks' training times (``run._train_banks``)
+    groups : per set and protocol, its groups of banks (``run._run_set``)
+    targets : section 7's targets (None: ``sets.toml``'s)
     """
-    paper = load_spec().paper if paper is None else paper
+    spec = load_spec() if paper is None or targets is None else None
+    paper = spec.paper if paper is None else paper
+    targets = spec.targets if targets is None else targets
     results: dict = {"meta": meta, "sets": {}, "tables": {}, "selection": {},
                      "per_sequence": {}, "targets": [], "reference": {},
-                     "reference_per_sequence": {}, "limits": [], "paper": paper}
+                     "reference_per_sequence": {}, "limits": [], "paper": paper,
+                     "protocol": protocol, "no_model_rule": NO_MODEL_RULE}
     for s in sets:
         _set_results(results, s, [i for i in infos if i.set == s.number],
                      [r for r in records if r.set == s.number and r.protocol == protocol])
-    results["targets"] = check_targets(results, paper)
-    results["limits"] = limits(settings, results["reference"], paper)
+        if groups and str(s.number) in groups:
+            results["sets"][str(s.number)]["protocols"] = groups[str(s.number)]
+    results["budget"] = budget_tables(records)
+    results["budget_per_sequence"] = {
+        p: {f"{r.set}/{r.sequence}": {} for r in records if r.protocol == p}
+        for p in dict.fromkeys(r.protocol for r in records)}
+    for r in records:
+        if r.method in COLUMNS:
+            cell = results["budget_per_sequence"][r.protocol][f"{r.set}/{r.sequence}"]
+            cell.setdefault(r.feature or "any", {})[r.method] = r.rms_mm
+    results["protocol_comparison"] = protocol_comparison(records)
+    results["learning"] = learning_table(learning or [])
+    results["targets"] = check_targets(results, targets, protocol, paper)
+    results["limits"] = limits(settings, results["reference"], paper, results["targets"])
     if figure is not None:
         results["figure14"] = figure.to_dict()
     return results
 
 
-def check_targets(results: dict, paper: dict | None = None) -> list[dict]:
-    """The targets on ``TARGET_ROWS``, volume descriptors: M5 the lowest, M5 at least 25%
-    below M3, M5 at or below the paper's M5 (Table 1: 25 and 23 mm)."""
-    paper = load_spec().paper if paper is None else paper
-    out = []
-    table = results.get("tables", {}).get("volume", {})
-    for row in TARGET_ROWS:
-        cells = table.get(row)
-        if not cells or any(cells.get(m) is None for m in METHODS):
-            continue
-        paper_m5 = float(paper["volume"][row][METHODS.index("M5")])
-        m5, m3 = cells["M5"], cells["M3"]
-        best = min(METHODS, key=lambda m: cells[m])
-        out.append({"row": row, "M5_mm": m5, "M3_mm": m3, "lowest": best,
-                    "M5_lowest": best == "M5",
-                    "M5_below_M3_pct": 100.0 * (1.0 - m5 / m3),
-                    "M5_at_least_25pct_below_M3": m5 <= 0.75 * m3,
-                    "paper_M5_mm": paper_m5, "M5_at_or_below_paper": m5 <= paper_m5})
-    return out
-
-
 def limits(settings: Settings, reference: dict | None = None,
-           paper: dict | None = None) -> list[str]:
-    """What limits the results, as far as the set-up goes (the tables' notes)."""
+           paper: dict | None = None, targets: list[dict] | None = None) -> list[str]:
+    """What limits the results: the set-up, and the budget's numbers of every missed target
+    (``budget.missed_target_notes``)."""
     paper = load_spec().paper if paper is None else paper
     reference = {k: v for k, v in (reference or {}).items() if v is not None and np.isfinite(v)}
     m5 = METHODS.index("M5")
     floor = []
     if reference:
         above = [k for k, v in sorted(reference.items())
-                 if v > paper["volume"].get(k, [np.inf] * len(METHODS))[m5]]
+                 if v > paper.get("volume", {}).get(k, [np.inf] * len(METHODS))[m5]]
         floor = [("Even the nearest training pose, frame by frame, is "
                   + ", ".join(f"{k} {v:.0f} mm" for k, v in sorted(reference.items()))
                   + " RMS from the test poses (the tables' last column). Across CMU subjects the "
@@ -154,12 +171,14 @@ def limits(settings: Settings, reference: dict | None = None,
                   "A GPDM's mean poses interpolate its training poses, so this is close to a "
                   "floor for every method"
                   + (f"; it is above the paper's M5 in {', '.join(above)}." if above else "."))]
-    return floor + [
+    return floor + missed_target_notes(targets or []) + [
         "The tracker, banks and GPDMs are used as they are (no tuning to these tables).",
-        ("One training subject per action instead of the paper's one subject for all; test "
-         "subjects of other body proportions (each rendered with its own skeleton's body)."),
-        ("Most T2 transitions are crossfades of clips (slerp over 15 frames at matched phase), "
-         "not real transitions; the only real ones (131_01) lie within one action."),
+        ("Paper protocol: one training subject per action instead of the paper's one subject "
+         "for all; test subjects of other body proportions (each rendered with its own "
+         "skeleton's body). The LOSO protocol trains each action on several subjects."),
+        ("Sets 1-3: most T2 transitions are crossfades of clips (slerp over 15 frames at matched "
+         "phase), not real transitions; their only real ones (131_01) lie within one action. "
+         "Set 4's (CMU 13) are real, between actions."),
         ("Short clips: the jog/run clips are 1.1-1.4 s (32-44 frames), so a jog between two "
          "crossfades has only a few pure frames."),
         (f"Images at {settings.size[0]}x{settings.size[1]} instead of 1024x768; the studio is "
@@ -207,10 +226,110 @@ def _error_tables(results: dict, paper: dict) -> list[str]:
             pap = paper.get(feature, {}).get(row, [None] * len(METHODS))
             vals = [f"{_fmt(cells.get(m))} ({p})" if p is not None else _fmt(cells.get(m))
                     for m, p in zip(METHODS, pap)]
-            lines.append(f"| {row} | " + " | ".join(vals) + f" | {cells.get('frames', '-')} | "
+            lines.append(f"| {row} | " + " | ".join(vals) + f" | {_frames(cells)} | "
                          f"{_fmt(ref.get(row))} |")
         lines += ["", ("Nearest training pose: a reference, not a method: the RMS left if every "
                   "frame took the best of the set's training poses (any action)."), ""]
+    return lines
+
+
+def _frames(cells: dict) -> str:
+    """A row's frames, and those left out for want of a model."""
+    k = cells.get("no_model") or 0
+    return f"{cells.get('frames', '-')}" + (f" (+{k} no model)" if k else "")
+
+
+def _budget_tables(results: dict) -> list[str]:
+    budget = results.get("budget", {})
+    if not budget:
+        return []
+    cols = [c for c in COLUMNS]
+    lines = ["## Where the error comes from (error budget)", "",
+             ("RMS joint error (mm) over the same frames: the nearest training pose (any "
+              "action: the representation floor), the model floor (per frame, the true "
+              "action's model of the independent bank at its best latent point, "
+              "`tracker.budget.model_floor_mm`), the oracle-selection track (M5's filter with "
+              "its particles held in the true action's model), and M1-M5. Model floor to "
+              "oracle: tracking within the right model; oracle to M5: choosing the model. "
+              "`budget.png` draws these per set."), "", f"{results.get('no_model_rule', '')}", ""]
+    for protocol, by_feature in budget.items():
+        for feature, table in by_feature.items():
+            lines += [f"### {feature}, {protocol} protocol", "",
+                      "| | " + " | ".join(_NAMES.get(c, c) for c in cols)
+                      + " | frames | M5 selection away (%) |", "|---" * (len(cols) + 3) + "|"]
+            for row, cells in table.items():
+                sel = (cells.get("selection_away") or {}).get("M5")
+                lines.append(f"| {row} | " + " | ".join(_fmt(cells.get(c)) for c in cols)
+                             + f" | {_frames(cells)} | "
+                             + f"{_fmt(None if sel is None else 100 * sel, 0)} |")
+            lines.append("")
+    return lines
+
+
+def _protocols(results: dict) -> list[str]:
+    """The LOSO groups and the two protocols side by side."""
+    lines = []
+    for n, s in sorted(results.get("sets", {}).items()):
+        loso = s.get("protocols", {}).get("loso")
+        if not loso:
+            continue
+        if not lines:
+            lines = ["## Leave-one-subject-out protocol", "",
+                     ("Each action is trained on every subject that performs it except the "
+                      "test sequence's (CMU subjects 2, 7, 8, 9 and 35, and the sets' other "
+                      "training subjects); one group of banks per left-out subject."), ""]
+        for g in loso["groups"]:
+            lines.append(f"- Set {n} `{g['group']}` (subject {g['left_out']} left out; "
+                         f"sequences {', '.join(g['sequences'])}): "
+                         + "; ".join(f"{a}: {', '.join(c)}" for a, c in g["training"].items())
+                         + (f"; no model: {', '.join(g['missing'])}" if g["missing"] else ""))
+        if loso.get("not_in_protocol"):
+            lines.append(f"- Set {n}, not in the protocol (no left-out subject of it): "
+                         + ", ".join(loso["not_in_protocol"]))
+    if lines:
+        lines.append("")
+    comparison = results.get("protocol_comparison", {})
+    for feature, rows in comparison.items():
+        ps = [p for p in ("paper", "loso") if any(p in r for r in rows.values())]
+        cols = [c for c in (NEAREST_POSE, MODEL_FLOOR, ORACLE, "M5")
+                if any(c in r.get(p, {}) for r in rows.values() for p in ps)]
+        lines += [(f"### The two protocols side by side, {feature} (RMS mm over the sequences "
+                   "and frames both score)"), "",
+                  "| | " + " | ".join(f"{_NAMES.get(c, c)} ({p})" for p in ps for c in cols)
+                  + " | frames | sequences |", "|---" * (len(ps) * len(cols) + 3) + "|"]
+        for row, cells in rows.items():
+            lines.append(f"| {row} | " + " | ".join(_fmt(cells.get(p, {}).get(c))
+                                                    for p in ps for c in cols)
+                         + f" | {cells['frames']} | {cells['sequences']} |")
+        lines.append("")
+    return lines
+
+
+def _learning(results: dict) -> list[str]:
+    rows = results.get("learning", [])
+    if not rows:
+        return []
+    kinds = [k for k in BANK_KINDS if any(k in r["banks"] for r in rows)]
+    method = {k: "/".join(m for m in METHODS if METHOD_BANK_KIND[m] == k) for k in kinds}
+    lines = ["## Learning time (Sec. 4.4; issue 11 section 6)", "",
+             ("Each bank's own training, wall seconds (CPU seconds), in one process with one "
+              "torch thread; the independent bank includes its transition paths and their "
+              "features. Stopped: the GPDMs' L-BFGS stop (converged / max_iter)."), "",
+             "| set | protocol | group | feature | actions | frames | "
+             + " | ".join(f"{k} ({method[k]})" for k in kinds)
+             + " | unified / independent, wall (CPU) |", "|---" * (len(kinds) + 7) + "|"]
+    def cell(b: dict | None) -> str:
+        if not b:
+            return "-"
+        stop = ", ".join(f"{v} {w}" for w, v in sorted(b.get("stopped", {}).items()))
+        return f"{b['wall_s']:.1f} ({b['cpu_s']:.1f}); {b['iterations']} it., {stop}"
+
+    for r in rows:
+        ratio = r.get("ratio_unified_over_independent", {})
+        lines.append(f"| {r['set']} | {r['protocol']} | {r['group'] or '-'} | {r['feature']} | "
+                     f"{r['actions']} | {r['frames']} | " + " | ".join(cell(r["banks"].get(k)) for k in kinds)
+                     + f" | {_fmt(ratio.get('wall_s'), 2)} ({_fmt(ratio.get('cpu_s'), 2)}) |")
+    lines.append("")
     return lines
 
 
@@ -218,7 +337,8 @@ def _selection_tables(results: dict) -> list[str]:
     lines = []
     for feature, table in results.get("selection", {}).items():
         lines += [(f"### Model selection, {feature}: frames whose selected model is the true "
-                  "action, all frames / away from transitions (15 frames either side) (%)"), "",
+                  "action, all frames / away from transitions "
+                  f"({SELECTION_MARGIN} frames either side) (%)"), "",
                   "| | " + " | ".join(METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
         for row, cells in sorted(table.items()):
             lines.append(f"| {row} | " + " | ".join(_pct(cells.get(m)) for m in METHODS) + " |")
@@ -226,20 +346,34 @@ def _selection_tables(results: dict) -> list[str]:
     return lines
 
 
+def _met(v: bool | None) -> str:
+    return "n/a" if v is None else ("met" if v else "missed")
+
+
 def _targets(results: dict) -> list[str]:
     targets = results.get("targets", [])
     if not targets:
         return []
-    lines = ["## Targets (volume descriptors, T2)", ""]
+    lines = [f"## Targets ({targets[0]['feature']}, every T2 row; issue 11 section 7)", ""]
     for t in targets:
+        g = t["targets"]
         lowest = "yes" if t["M5_lowest"] else f"no (lowest: {t['lowest']})"
-        below = "met" if t["M5_at_least_25pct_below_M3"] else "missed"
-        paper = ("met" if t["M5_at_or_below_paper"]
-                 else f"missed by {t['M5_mm'] - t['paper_M5_mm']:.1f} mm")
-        lines.append(
-            f"- {t['row']}: M5 {t['M5_mm']:.1f} mm, M3 {t['M3_mm']:.1f} mm. M5 lowest of "
-            f"the five: {lowest}; M5 {t['M5_below_M3_pct']:.0f}% below M3 (target >= 25%: "
-            f"{below}); at or below the paper's {t['paper_M5_mm']:.0f} mm: {paper}.")
+        near, model = t.get("M5_over_nearest_pose"), t.get("M5_over_model_floor")
+        sel = t.get("M5_selection_away")
+        line = (f"- {t['row']}: M5 {t['M5_mm']:.1f} mm, M3 {t['M3_mm']:.1f} mm. M5 lowest of "
+                f"the five: {lowest}; M5 {t['M5_below_M3_pct']:.0f}% below M3 (target >= "
+                f"{100 * (1 - g['below_m3']):.0f}%: {_met(t['M5_below_M3'])}); "
+                f"{_fmt(near, 2)} x the nearest training pose ({_fmt(t.get('nearest_pose_mm'))} "
+                f"mm; target <= {g['floor']}: {_met(t['M5_near_floor'])}); {_fmt(model, 2)} x "
+                f"the model floor ({_fmt(t.get('model_floor_mm'))} mm; target <= "
+                f"{g['model_floor']}: {_met(t['M5_near_model_floor'])}); selection away from "
+                f"transitions {_fmt(None if sel is None else 100 * sel, 0)}% (target >= "
+                f"{100 * g['selection']:.0f}%: {_met(t['M5_selects'])})")
+        if t.get("paper_M5_mm") is not None:
+            line += ("; at or below the paper's "
+                     f"{t['paper_M5_mm']:.0f} mm: " + ("met" if t["M5_at_or_below_paper"] else
+                                                       f"missed by {t['M5_mm'] - t['paper_M5_mm']:.1f} mm"))
+        lines.append(line + ".")
     lines.append("")
     return lines
 
@@ -252,7 +386,10 @@ def _sets(results: dict) -> list[str]:
         lines.append("- Training: " + "; ".join(f"{a}: {', '.join(c)}"
                                                 for a, c in s.get("training", {}).items()))
         for name, q in s.get("sequences", {}).items():
-            lines.append(f"- {q['t']} `{name}` ({q['kind']}, {q['frames']} frames"
+            per = q.get("frames_per_action", {})
+            mixed = (": " + ", ".join(f"{a} {k}" + ("" if a in s["actions"] else " (no model)")
+                                      for a, k in per.items())) if len(per) > 1 else ""
+            lines.append(f"- {q['t']} `{name}` ({q['kind']}, {q['frames']} frames{mixed}"
                          + (f", {len(q['transitions'])} transitions" if q.get("transitions")
                             else "")
                          + f"): {' -> '.join(q['clips'])}"
@@ -281,7 +418,8 @@ def _per_sequence(results: dict) -> list[str]:
 
 
 def format_markdown(results: dict) -> str:
-    """tables.md: Tables 1 and 2 (ours, the paper's in parentheses), selection, targets, notes.
+    """tables.md: Tables 1 and 2 (ours, the paper's in parentheses), selection, the error
+    budget, targets, limits, the LOSO protocol, learning times, the sets, per sequence.
 
     ``results``: the JSON form (``to_jsonable`` of ``build_results``, or ``load_results``);
     the paper's values are its own, or ``sets.toml``'s when it has none.
@@ -292,10 +430,11 @@ def format_markdown(results: dict) -> str:
     lines = ["# The paper's experiment on real mocap (Tables 1, 2 and Figure 14)", ""]
     if meta:
         lines += _header(meta, spec.settings.transition_frames)
-    lines += _error_tables(results, paper) + _selection_tables(results) + _targets(results)
+    lines += _error_tables(results, paper) + _selection_tables(results)
+    lines += _budget_tables(results) + _targets(results)
     if results.get("limits"):
         lines += ["## What limits the results", ""] + [f"- {x}" for x in results["limits"]] + [""]
-    lines += _sets(results) + _per_sequence(results)
+    lines += _protocols(results) + _learning(results) + _sets(results) + _per_sequence(results)
     fig = results.get("figure14")
     if fig:
         lines += ["## Figure 14", "",
@@ -304,7 +443,13 @@ def format_markdown(results: dict) -> str:
                    "`figure14.rrd`: its rerun recording (`rerun figure14.rrd`)."), ""]
     timing = meta.get("timing") if meta else None
     if timing:
-        lines += ["## Time (s)", "", ", ".join(f"{k} {v:.0f}" for k, v in timing.items()), ""]
+        lines += ["## Time (s)", "", "Wall time per phase: "
+                  + ", ".join(f"{k} {v:.0f}" for k, v in timing.items())
+                  + f" ({meta.get('jobs', 1)} worker process(es))."]
+        if meta.get("work"):
+            lines.append("The jobs' own seconds, summed over the workers: "
+                         + ", ".join(f"{k} {v:.0f}" for k, v in meta["work"].items()) + ".")
+        lines.append("")
     return "\n".join(lines)
 
 

@@ -1,12 +1,15 @@
 """Running the experiment: per set, captures -> features -> banks -> tracks -> records (Sec. 6).
 
 For each set (``sets.toml``) every training clip and test sequence is rendered by the
-synthetic studio (``render``), reconstructed and described with every feature type; a
-protocol (``protocols``) decides which training clips serve each test sequence, and per group
-of sequences with the same training, and per feature type, the three banks are trained
-(independent for M3-M5, unified for M1, topological for M2) and every sequence is tracked by
-M1-M5 and evaluated. Each estimate becomes a ``Record``; ``report.build_results`` turns the
-records into the tables, written after every set so that a partial run leaves its tables.
+synthetic studio (``render``), reconstructed and described with every feature type. Each
+protocol (``protocols``: the paper's, and leave-one-subject-out on its sets) decides which
+training clips serve each test sequence; per group of sequences with the same training, and
+per feature type, the three banks are trained (independent for M3-M5, unified for M1,
+topological for M2; each bank's wall and CPU time kept for the learning-time table), and
+every sequence is tracked by M1-M5 and by the oracle-selection M5, evaluated, and given its
+floors (the error budget, issue 11 section 1). Each figure becomes a ``Record``;
+``report.build_results`` turns the records into the tables, written after every set so that
+a partial run leaves its tables.
 
 The pipeline's stages are called here and only here (``_describe``, ``_train``, ``_track``,
 ``_evaluate``).
@@ -15,29 +18,46 @@ The pipeline's stages are called here and only here (``_describe``, ``_train``, 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence as Sequence_
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
+from hulltrack.motion.skeleton import Motion
 from hulltrack.motion.threads import torch_threads
+from hulltrack.tools.experiment.floors import model_floor_mm, nearest_pose_mm, scored_frames
+from hulltrack.tools.experiment.jobs import Workers
+from hulltrack.tools.experiment.plot import Figure14, plot_budget, plot_figure14
+from hulltrack.tools.experiment.protocols import (
+    PROTOCOLS,
+    Training,
+    group_by_training,
+    make_protocol,
+)
 from hulltrack.tools.experiment.provenance import REPO, load_average, machine_info, now
-from hulltrack.tools.experiment.floors import nearest_pose_mm
-from hulltrack.tools.experiment.plot import Figure14, plot_figure14
-from hulltrack.tools.experiment.protocols import PROTOCOLS, Training, group_by_training
-from hulltrack.tools.experiment.records import NEAREST_POSE, Record, SequenceInfo
+from hulltrack.tools.experiment.records import (
+    MODEL_FLOOR,
+    NEAREST_POSE,
+    ORACLE,
+    Record,
+    SequenceInfo,
+)
 from hulltrack.tools.experiment.render import clip_spec, render, sequence_spec
 from hulltrack.tools.experiment.report import build_results, format_markdown, write_results
 from hulltrack.tools.experiment.sets import (
     ExperimentSet,
     ExperimentSpec,
+    Loso,
     Sequence,
     Settings,
+    Studio,
     load_spec,
     set_files,
 )
 from hulltrack.tools.experiment.sources import MotionSource
+from hulltrack.tools.io.bank_file import load_bank
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
@@ -51,19 +71,39 @@ TORCH_THREADS = 1
 """The shared 2 cores: one torch thread per process is faster (GPDMConfig's note)."""
 
 
-@dataclass
-class _Run:
-    """What every step of one run needs; ``timing`` accumulates seconds per step."""
+@dataclass(frozen=True)
+class _Ctx:
+    """What a job needs besides its own inputs (picklable: it goes to the workers)."""
 
-    spec: ExperimentSpec
     settings: Settings
     recon: ReconSettings
+    studio: Studio
+    progress: bool
+
+
+@dataclass
+class _Run:
+    """What every step of one run needs; ``timing`` accumulates the wall seconds of each
+    phase, ``work`` the seconds of the jobs in it (their sum over the workers), and
+    ``learning`` gets one row per group of banks trained (``_train_banks``)."""
+
+    spec: ExperimentSpec
+    ctx: _Ctx
     source: MotionSource
     out: Path
-    progress: bool
-    protocol: str
+    protocols: tuple[str, ...]
+    loso: Loso | None
+    workers: Workers
     timing: dict[str, float] = field(default_factory=lambda: {
-        "synthesize": 0.0, "reconstruct+describe": 0.0, "train": 0.0, "track": 0.0})
+        "render+describe": 0.0, "train": 0.0, "track": 0.0, "budget": 0.0})
+    work: dict[str, float] = field(default_factory=lambda: {
+        "synthesize": 0.0, "reconstruct+describe": 0.0, "train": 0.0, "track": 0.0,
+        "budget": 0.0})
+    learning: list[dict] = field(default_factory=list)
+
+    @property
+    def settings(self) -> Settings:
+        return self.ctx.settings
 
     @property
     def captures(self) -> Path:
@@ -73,149 +113,282 @@ class _Run:
         group = (training.name,) if training.name else ()
         return self.out.joinpath("banks", f"set{n}", *group, feature, kind)
 
-    def track_path(self, n: int, feature: str, sequence: str, name: str) -> Path:
-        return self.out / "tracks" / f"set{n}" / feature / sequence / f"{name}.npz"
+    def track_path(self, n: int, training: Training, feature: str, sequence: str,
+                   name: str) -> Path:
+        group = (training.name,) if training.name else ()
+        return self.out.joinpath("tracks", f"set{n}", *group, feature, sequence, f"{name}.npz")
+
+    def features(self, protocol: str) -> tuple[str, ...]:
+        """The feature types a protocol's banks are trained with."""
+        if protocol == "loso" and self.loso is not None:
+            return tuple(f for f in self.settings.features if f in self.loso.features)
+        return self.settings.features
 
 
 # --------------------------------------------------------------------------- pipeline calls
-def _describe(run: _Run, capture: Path, feature: str) -> None:
-    describe(Capture.open(capture), run.recon, feature=feature, progress=run.progress)
+# Each is a job (``jobs.Workers``): module-level, its inputs and outputs files or small values.
+def _prepare(ctx: _Ctx, motion: Motion, path: Path, spec: dict) -> tuple[float, float]:
+    """Render a capture (unless cached) and describe it with every feature type; the
+    seconds of each."""
+    with torch_threads(TORCH_THREADS):
+        t0 = time.perf_counter()
+        render(motion, path, spec, ctx.settings, ctx.studio, ctx.progress)
+        t1 = time.perf_counter()
+        for feature in ctx.settings.features:
+            describe(Capture.open(path), ctx.recon, feature=feature, progress=ctx.progress)
+        return t1 - t0, time.perf_counter() - t1
 
 
-def _train(run: _Run, captures: dict[str, list[Path]], out: Path, kind: str,
-           feature: str) -> Path:
-    train(captures, out, kind=kind, feature=feature, recon=run.recon, iters=run.settings.iters,
-          seed=run.settings.seed, progress=run.progress)
-    return out
+def _train(ctx: _Ctx, captures: dict[str, list[Path]], out: Path, kind: str,
+           feature: str) -> dict:
+    """Train one bank into ``out``; its wall and CPU seconds (this process's: the job's own
+    when it runs in a worker), and its models' iterations and stops."""
+    with torch_threads(TORCH_THREADS):
+        wall, cpu = time.perf_counter(), time.process_time()
+        bank = train(captures, out, kind=kind, feature=feature, recon=ctx.recon,
+                     iters=ctx.settings.iters, seed=ctx.settings.seed, progress=ctx.progress)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    stopped: dict[str, int] = {}
+    for m in bank.models:
+        why = str(m.report.get("stopped", "?"))
+        stopped[why] = stopped.get(why, 0) + 1
+    return {"wall_s": wall, "cpu_s": cpu, "models": len(bank.models),
+            "samples": int(sum(m.n_samples for m in bank.models)),
+            "iterations": int(sum(int(m.report.get("iterations", 0)) for m in bank.models)),
+            "stopped": stopped}
 
 
-def _track(run: _Run, capture: Path, bank: Path, method: str, out: Path,
-           rrd: Path | None = None, compare: list[Path] = ()) -> Path:
-    """Track and write the track to ``out`` (the pipeline returns the result; the
-    experiment keeps the file, which evaluation and Figure 14 read)."""
-    track(capture, bank, method=method, particles=run.settings.particles,
-          seed=run.settings.seed, recon=run.recon, out=out, rrd=rrd,
-          progress=run.progress, compare=compare)
-    return out
+def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
+           oracle: bool = False, rrd: Path | None = None, compare: Sequence_[Path] = ()
+           ) -> tuple[dict, list[str], float]:
+    """Track into ``out`` and evaluate it: ``tools.pipeline.evaluate``'s report (with the
+    track's path), the track's selected actions and the seconds."""
+    with torch_threads(TORCH_THREADS):
+        t0 = time.perf_counter()
+        result = track(capture, bank, method=method, particles=ctx.settings.particles,
+                       seed=ctx.settings.seed, recon=ctx.recon, out=out, rrd=rrd,
+                       progress=ctx.progress, compare=compare, oracle=oracle)
+        report = evaluate(out) | {"track": str(out)}
+        return report, list(result.selected_action), time.perf_counter() - t0
 
 
-def _evaluate(track_path: Path) -> dict:
-    return evaluate(track_path) | {"track": str(track_path)}
+def _model_floor(bank: Path, capture: Path, labels: tuple[str, ...]) -> tuple[np.ndarray, float]:
+    """The sequence's per-frame model floor (``floors.model_floor_mm``) and the seconds."""
+    with torch_threads(TORCH_THREADS):
+        t0 = time.perf_counter()
+        floor = model_floor_mm(load_bank(bank), Capture.open(capture).motion(), labels)
+        return floor, time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------- one set
-def _render_set(run: _Run, s: ExperimentSet, groups: dict[Training, list[Sequence]]
+def _render_set(run: _Run, s: ExperimentSet, trainings: list[Training]
                 ) -> tuple[dict[Training, dict[str, list[Path]]], dict[str, Path],
                            list[SequenceInfo]]:
-    """Every training clip's and test sequence's capture, and the sequences' infos."""
+    """Every training clip's and test sequence's capture (rendered and described by the
+    workers), and the sequences' infos."""
+    jobs: dict[Path, tuple] = {}
     train_caps: dict[Training, dict[str, list[Path]]] = {}
-    for training in groups:
-        train_caps[training] = {
-            a: [render(run.source.clip(c), run.captures / c.key, clip_spec(c), run.settings,
-                       run.spec.studio, run.progress) for c in clips]
-            for a, clips in training.actions}
+    for training in trainings:
+        train_caps[training] = {}
+        for a, clips in training.actions:
+            paths = [run.captures / c.key for c in clips]
+            for c, path in zip(clips, paths):
+                jobs.setdefault(path, (run.ctx, run.source.clip(c), path, clip_spec(c)))
+            train_caps[training][a] = paths
     test_caps, infos = {}, []
     for q in s.sequences:
         motion, built = run.source.sequence(q, run.settings.transition_frames)
-        name = q.clips[0].key if q.kind == "single" else q.name
-        test_caps[q.name] = render(motion, run.captures / name, sequence_spec(q.clips, built),
-                                   run.settings, run.spec.studio, run.progress)
+        path = run.captures / (q.clips[0].key if q.kind == "single" else q.name)
+        jobs.setdefault(path, (run.ctx, motion, path, sequence_spec(q.clips, built)))
+        test_caps[q.name] = path
         infos.append(SequenceInfo(
             s.number, q.name, q.t, q.kind, len(motion), q.note,
             tuple(c.describe() + (f" from +{o}" if o else "")
                   for c, o in zip(q.clips, built["offsets"])),
             tuple(tuple(w) for w in built["windows"]), built["transition_frames"],
-            str(test_caps[q.name]), tuple(motion.labels)))
+            str(path), tuple(motion.labels)))
+    for synth_s, describe_s in run.workers.map(_prepare, list(jobs.values())):
+        run.work["synthesize"] += synth_s
+        run.work["reconstruct+describe"] += describe_s
     return train_caps, test_caps, infos
 
 
-def _references(n: int, groups: dict[Training, list[Sequence]],
-                train_caps: dict[Training, dict[str, list[Path]]], test_caps: dict[str, Path],
-                protocol: str) -> list[Record]:
+def _nearest_poses(n: int, protocol: str, groups: dict[Training, list[Sequence]],
+                   train_caps: dict[Training, dict[str, list[Path]]],
+                   test_caps: dict[str, Path], info: dict[str, SequenceInfo]) -> list[Record]:
     """The nearest-training-pose record of every test sequence (its group's training)."""
     records = []
     for training, seqs in groups.items():
         poses = np.concatenate([Capture.open(p).motion().poses
                                 for ps in train_caps[training].values() for p in ps])
         for q in seqs:
-            ref = nearest_pose_mm(poses, Capture.open(test_caps[q.name]).motion())
-            records.append(Record.reference(n, q.name, q.t, NEAREST_POSE, ref, protocol))
+            scored = scored_frames(info[q.name].labels, training.clips)
+            ref = nearest_pose_mm(poses, Capture.open(test_caps[q.name]).motion(), scored)
+            records.append(Record.reference(n, q.name, q.t, NEAREST_POSE, ref, protocol,
+                                            group=training.name))
     return records
 
 
-def _figure14(run: _Run, n: int, q: Sequence, feature: str, info: SequenceInfo,
-              tracks: dict[str, Path], records: dict[str, Record], capture: Path,
-              bank: Path) -> Figure14:
-    """figure14.png from the tracks' per-frame errors, figure14.rrd from an M5 rerun."""
-    figure = Figure14(n, q.name, feature, info.transitions, info.labels,
-                      {m: records[m].per_frame_mm for m in METHODS})
-    plot_figure14(figure, run.out / "figure14.png")
-    _track(run, capture, bank, "M5", run.track_path(n, feature, q.name, "M5_rrd"),
-           rrd=run.out / "figure14.rrd", compare=[tracks[m] for m in METHODS if m != "M5"])
-    return figure
+@dataclass(frozen=True)
+class _Group:
+    """One group of banks of a set: a protocol's training, with one feature type."""
+
+    protocol: str
+    training: Training
+    feature: str
+    sequences: tuple[Sequence, ...]
+
+
+def _train_banks(run: _Run, s: ExperimentSet, groups: list[_Group],
+                 train_caps: dict[Training, dict[str, list[Path]]]
+                 ) -> dict[_Group, dict[str, Path]]:
+    """The three banks of every group (by the workers); their times go to ``run.learning``."""
+    calls, where = [], []
+    for g in groups:
+        for kind in BANK_KINDS:
+            calls.append((run.ctx, train_caps[g.training],
+                          run.bank_dir(s.number, g.training, g.feature, kind), kind, g.feature))
+            where.append((g, kind))
+    print(f"set {s.number}: training {len(calls)} banks "
+          f"({', '.join(dict.fromkeys(f'{g.protocol} {g.feature}' for g in groups))})")
+    times: dict[_Group, dict[str, dict]] = {}
+    for (g, kind), t in zip(where, run.workers.map(_train, calls)):
+        times.setdefault(g, {})[kind] = t
+        run.work["train"] += t["wall_s"]
+    for g in groups:
+        caps = train_caps[g.training]
+        run.learning.append({"set": s.number, "protocol": g.protocol, "group": g.training.name,
+                             "feature": g.feature, "actions": len(caps),
+                             "frames": sum(len(Capture.open(p).motion()) for ps in caps.values()
+                                           for p in ps), "banks": times[g]})
+    return {g: {kind: run.bank_dir(s.number, g.training, g.feature, kind)
+                for kind in BANK_KINDS} for g in groups}
+
+
+def _track_groups(run: _Run, s: ExperimentSet, banks: dict[_Group, dict[str, Path]],
+                  test_caps: dict[str, Path], info: dict[str, SequenceInfo]
+                  ) -> tuple[list[Record], dict[tuple[_Group, str], dict[str, Record]]]:
+    """M1-M5, the oracle track and the model floor of every sequence of every group."""
+    n = s.number
+    calls, where = [], []
+    for g, bank in banks.items():
+        for q in g.sequences:
+            for m in (*METHODS, ORACLE):
+                method = "M5" if m == ORACLE else m
+                calls.append((run.ctx, test_caps[q.name], bank[METHOD_BANK_KIND[method]],
+                              method, run.track_path(n, g.training, g.feature, q.name, m),
+                              m == ORACLE))
+                where.append((g, q, m))
+    t0 = time.perf_counter()
+    tracked = run.workers.map(_track, calls)
+    run.timing["track"] += time.perf_counter() - t0
+    records, done = [], {}
+    for (g, q, m), (report, selected, seconds) in zip(where, tracked):
+        run.work["track"] += seconds
+        labels = info[q.name].labels
+        r = Record.from_evaluation(n, q.name, q.t, m, g.feature, report, g.protocol,
+                                   g.training.name, scored_frames(labels, g.training.clips),
+                                   selected, labels)
+        records.append(r)
+        done.setdefault((g, q.name), {})[m] = r
+    floor_at = [(g, q) for g in banks for q in g.sequences]
+    t0 = time.perf_counter()
+    floors = run.workers.map(_model_floor, [(banks[g]["independent"], test_caps[q.name],
+                                             info[q.name].labels) for g, q in floor_at])
+    run.timing["budget"] += time.perf_counter() - t0
+    for (g, q), (floor, seconds) in zip(floor_at, floors):
+        run.work["budget"] += seconds
+        scored = scored_frames(info[q.name].labels, g.training.clips)
+        records.append(Record.reference(n, q.name, q.t, MODEL_FLOOR,
+                                        np.where(scored, floor, np.nan), g.protocol, g.feature,
+                                        g.training.name))
+    return records, done
+
+
+def _figure14(run: _Run, s: ExperimentSet, banks: dict[_Group, dict[str, Path]],
+              done: dict[tuple[_Group, str], dict[str, Record]], test_caps: dict[str, Path],
+              info: dict[str, SequenceInfo]) -> Figure14 | None:
+    """figure14.png from the first T2 crossfade's per-frame errors (paper protocol, first
+    feature), figure14.rrd from an M5 rerun of it (in this process)."""
+    feature = run.settings.features[0]
+    for g, bank in banks.items():
+        if g.protocol != "paper" or g.feature != feature:
+            continue
+        q = next((q for q in g.sequences if q.t == "T2" and q.kind == "crossfade"), None)
+        if q is None:
+            continue
+        records = done[(g, q.name)]
+        figure = Figure14(s.number, q.name, feature, info[q.name].transitions,
+                          info[q.name].labels, {m: records[m].per_frame_mm for m in METHODS})
+        plot_figure14(figure, run.out / "figure14.png")
+        tracks = [run.track_path(s.number, g.training, feature, q.name, m)
+                  for m in METHODS if m != "M5"]
+        _track(run.ctx, test_caps[q.name], bank[METHOD_BANK_KIND["M5"]], "M5",
+               run.track_path(s.number, g.training, feature, q.name, "M5_rrd"),
+               rrd=run.out / "figure14.rrd", compare=tracks)
+        return figure
+    return None
 
 
 def _run_set(run: _Run, s: ExperimentSet, want_figure: bool
-             ) -> tuple[list[SequenceInfo], list[Record], Figure14 | None]:
-    """One set: its captures, features, references, banks, tracks and records."""
+             ) -> tuple[list[SequenceInfo], list[Record], Figure14 | None, dict]:
+    """One set under each protocol: its captures, features, banks, tracks and records, and
+    the protocols' groups (``report``'s ``protocols`` entry of the set)."""
     n = s.number
-    groups = group_by_training(s, PROTOCOLS[run.protocol])
+    by_protocol = {p: group_by_training(s, make_protocol(p, run.loso)) for p in run.protocols}
+    by_protocol = {p: g for p, g in by_protocol.items() if g}
+    trainings = list(dict.fromkeys(t for g in by_protocol.values() for t in g))
     t0 = time.perf_counter()
-    train_caps, test_caps, infos = _render_set(run, s, groups)
-    run.timing["synthesize"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    every = [p for caps in train_caps.values() for ps in caps.values() for p in ps]
-    for p in dict.fromkeys(every + list(test_caps.values())):
-        for feature in run.settings.features:
-            _describe(run, p, feature)
-    run.timing["reconstruct+describe"] += time.perf_counter() - t0
-    records = _references(n, groups, train_caps, test_caps, run.protocol)
+    train_caps, test_caps, infos = _render_set(run, s, trainings)
+    run.timing["render+describe"] += time.perf_counter() - t0
     info = {i.name: i for i in infos}
-    figure = None
-    for feature in run.settings.features:
-        for training, seqs in groups.items():
-            t0 = time.perf_counter()
-            banks = {}
-            for kind in BANK_KINDS:
-                print(f"set {n} {feature}: training the {kind} bank")
-                banks[kind] = _train(run, train_caps[training],
-                                     run.bank_dir(n, training, feature, kind), kind, feature)
-            run.timing["train"] += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            tracks: dict[str, dict[str, Path]] = {}
-            done: dict[str, dict[str, Record]] = {}
-            for q in seqs:
-                tracks[q.name], done[q.name] = {}, {}
-                for m in METHODS:
-                    tp = _track(run, test_caps[q.name], banks[METHOD_BANK_KIND[m]], m,
-                                run.track_path(n, feature, q.name, m))
-                    tracks[q.name][m] = tp
-                    done[q.name][m] = Record.from_evaluation(n, q.name, q.t, m, feature,
-                                                             _evaluate(tp), run.protocol)
-                    records.append(done[q.name][m])
-            run.timing["track"] += time.perf_counter() - t0
-            # Figure 14: the first T2 crossfade of the first set run (Set 2), first feature
-            if want_figure and figure is None and feature == run.settings.features[0]:
-                q = next((q for q in s.of("T2") if q.kind == "crossfade" and q in seqs), None)
-                if q is not None:
-                    figure = _figure14(run, n, q, feature, info[q.name], tracks[q.name],
-                                       done[q.name], test_caps[q.name],
-                                       banks[METHOD_BANK_KIND["M5"]])
-    return infos, records, figure
+    records: list[Record] = []
+    for protocol, groups in by_protocol.items():
+        records += _nearest_poses(n, protocol, groups, train_caps, test_caps, info)
+    groups = [_Group(p, t, f, tuple(seqs)) for p, g in by_protocol.items()
+              for f in run.features(p) for t, seqs in g.items()]
+    t0 = time.perf_counter()
+    banks = _train_banks(run, s, groups, train_caps)
+    run.timing["train"] += time.perf_counter() - t0
+    tracked, done = _track_groups(run, s, banks, test_caps, info)
+    records += tracked
+    figure = _figure14(run, s, banks, done, test_caps, info) if want_figure else None
+    groups_info = {}
+    for p, g in by_protocol.items():
+        grouped = {q.name for seqs in g.values() for q in seqs}
+        groups_info[p] = {
+            "groups": [{"group": t.name, "left_out": t.left_out, "missing": list(t.missing),
+                        "training": {a: [c.describe() for c in cs] for a, cs in t.actions},
+                        "sequences": [q.name for q in seqs]} for t, seqs in g.items()],
+            "not_in_protocol": [q.name for q in s.sequences if q.name not in grouped]}
+    return infos, records, figure, groups_info
 
 
 # --------------------------------------------------------------------------- the run
-def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
-                   progress: bool = True, protocol: str = "paper") -> dict:
-    """Run the experiment (``sets.toml``) and write tables.md, tables.json, figure14.*.
+def protocols_of(name: str) -> tuple[str, ...]:
+    """The protocols ``--protocol name`` runs ("both": every one of ``PROTOCOLS``)."""
+    if name == "both":
+        return PROTOCOLS
+    if name not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {name!r} (known: {', '.join(PROTOCOLS)}, both)")
+    return (name,)
+
+
+def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | None = None,
+                   progress: bool = True, protocol: str = "both", jobs: int = 1) -> dict:
+    """Run the experiment (``sets.toml``) and write tables.md, tables.json, figure14.*,
+    budget.png.
 
     Parameters
     ----------
     data : the shared data folder; None: ../shared/data beside the repository
     out : output folder (captures, banks and tracks go in its subfolders)
     quick : the quick variant (``sets.toml``'s ``[quick]``)
-    sets : which sets to run
-    protocol : which training clips serve each test sequence (``protocols.PROTOCOLS``)
+    sets : which sets to run (None: every set)
+    protocol : which training clips serve each test sequence: "paper", "loso" or "both"
+        (``protocols.PROTOCOLS``); Tables 1 and 2 are the paper protocol's when it runs
+    jobs : worker processes for the steps that do not depend on one another (``jobs``);
+        the results do not depend on it; with more than one, no progress bars
 
     Returns
     -------
@@ -225,41 +398,55 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
     spec = load_spec()
     data = DEFAULT_DATA if data is None else Path(data)
     out = Path(out)
-    if protocol not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {protocol!r} (known: {', '.join(PROTOCOLS)})")
-    chosen = spec.choose_sets(list(sets), quick)
+    protocols = protocols_of(protocol)
+    if "loso" in protocols and spec.loso is None:
+        raise ValueError(f"{spec.path}: the loso protocol needs a [loso] table")
+    chosen = spec.choose_sets(sets, quick)
     all_sets = spec.sets_for(quick)
-    missing = [p for p in set_files({n: all_sets[n] for n in chosen}, data) if not p.is_file()]
+    loso = spec.loso_for(quick)
+    used = {n: all_sets[n] for n in chosen}
+    files = set_files(used, data)
+    if loso is not None and "loso" in protocols:
+        files += [data / f for cs in loso.train.values() for c in cs for f in c.files]
+    missing = [p for p in dict.fromkeys(files) if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"{data}: missing data file(s): {', '.join(map(str, missing))}")
     settings = spec.settings_for(quick)
-    run = _Run(spec, settings, ReconSettings(), MotionSource(data, spec), out, progress,
-               protocol)
+    workers = Workers(jobs)
+    ctx = _Ctx(settings, ReconSettings(), spec.studio, progress and workers.jobs == 1)
+    run = _Run(spec, ctx, MotionSource(data, spec), out, protocols, loso, workers)
     meta = {"date": now(), "machine": machine_info(), "quick": bool(quick),
-            "sets": chosen,
-            "settings": asdict(settings) | {"voxel_m": run.recon.voxel,
+            "sets": chosen, "protocols": list(protocols), "jobs": workers.jobs,
+            "settings": asdict(settings) | {"voxel_m": ctx.recon.voxel,
                                             "cameras": spec.studio.cameras,
-                                            "placement": spec.studio.placement},
-            "timing": run.timing}
-    print(f"experiment: sets {chosen}{' (quick)' if quick else ''}, features "
-          f"{list(settings.features)}, {settings.size[0]}x{settings.size[1]}, "
-          f"{settings.particles} particles -> {out}")
+                                            "placement": spec.studio.placement,
+                                            "loso_features": list(run.features("loso"))},
+            "timing": run.timing, "work": run.work}
+    print(f"experiment: sets {chosen}{' (quick)' if quick else ''}, protocols "
+          f"{list(protocols)}, features {list(settings.features)}, "
+          f"{settings.size[0]}x{settings.size[1]}, {settings.particles} particles -> {out}")
     done: list[ExperimentSet] = []
     infos: list[SequenceInfo] = []
     records: list[Record] = []
+    groups: dict[str, dict] = {}
     figure = None
     results: dict = {}
-    with torch_threads(TORCH_THREADS):
+    main = "paper" if "paper" in protocols else protocols[0]
+    with torch_threads(TORCH_THREADS), workers:
         for n in chosen:
-            set_infos, set_records, set_figure = _run_set(run, all_sets[n], figure is None)
+            set_infos, set_records, set_figure, set_groups = _run_set(run, all_sets[n],
+                                                                      figure is None)
             done.append(all_sets[n])
             infos += set_infos
             records += set_records
+            groups[str(n)] = set_groups
             figure = figure or set_figure
             meta["seconds"] = time.perf_counter() - t_start
             results = build_results(meta, done, infos, records, settings, figure, spec.paper,
-                                    protocol)
+                                    main, learning=run.learning, groups=groups,
+                                    targets=spec.targets)
             write_results(results, out)  # after every set: a partial run leaves its tables
+            drawn = plot_budget(to_jsonable(results), out / "budget.png")
     meta["seconds"] = time.perf_counter() - t_start
     meta["machine"]["load_end"] = load_average()
     write_results(results, out)
@@ -267,5 +454,5 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int],
     print(format_markdown(to_jsonable(results)).split("## Set ")[0])
     print(f"wrote {out / 'tables.md'}, {out / 'tables.json'}"
           + (f", {out / 'figure14.png'}, {out / 'figure14.rrd'}" if figure else "")
-          + f" in {meta['seconds']:.0f} s")
+          + (f", {drawn}" if drawn else "") + f" in {meta['seconds']:.0f} s")
     return to_jsonable(results)

@@ -44,11 +44,17 @@ class MotionSource:
                                              fps=self.fps, clips=[clip.mat_clip])
                     self._files[key] = got[clip.mat_clip]
                 else:
-                    self._files[key] = load_mocap(self.data / clip.source, fps=self.fps)
+                    asf = self.data / clip.skeleton if clip.skeleton else None
+                    self._files[key] = load_mocap(self.data / clip.source, asf=asf, fps=self.fps)
         return self._files[key]
 
     def clip(self, clip: Clip) -> Motion:
-        """The window as a Motion labelled with the clip's action, named by ``clip.key``."""
+        """The window as a Motion labelled with the clip's action, named by ``clip.key``.
+
+        A clip without an action keeps the file's own per-frame labels (CMU subject 13); a clip
+        with one, of a file that has labels, must lie within frames of that action (so a
+        training window cut from a labelled routine holds nothing else).
+        """
         full = self._full(clip)
         stop = len(full) if clip.stop is None else clip.stop
         if not (0 <= clip.start < stop <= len(full)):
@@ -57,6 +63,15 @@ class MotionSource:
         if clip.max_frames is not None:
             stop = min(stop, clip.start + clip.max_frames)
         m = full.slice(clip.start, stop)
+        if clip.action is None:
+            if m.labels is None:
+                raise ValueError(f"{self.data / clip.source}: the clip keeps the data's labels, "
+                                 "but the file has no per-frame labels")
+            return Motion(m.skeleton, m.poses, m.root, m.fps, clip.key, list(m.labels))
+        other = sorted(set(m.labels or ()) - {clip.action})
+        if other:
+            raise ValueError(f"{self.data / clip.source}: window [{clip.start}, {stop}) of action "
+                             f"{clip.action!r} holds frames labelled {', '.join(other)}")
         return Motion(m.skeleton, m.poses, m.root, m.fps, clip.key, [clip.action] * len(m))
 
     def sequence(self, seq: Sequence, transition_frames: int | None = None
@@ -85,7 +100,7 @@ class MotionSource:
             o = phase_offset(cut[-1], m, tf, search=search) if search > 1 else 0
             offsets.append(o)
             cut.append(m.slice(o, len(m)))
-        out = crossfade(cut, tf, labels=[c.action for c in seq.clips])
+        out = crossfade(cut, tf, labels=[str(c.action) for c in seq.clips])
         out.name = seq.name
         return out, {"offsets": offsets, "transition_frames": tf,
                      "windows": transition_windows([len(m) for m in cut], tf)}
