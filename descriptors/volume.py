@@ -33,6 +33,13 @@ Decisions (NOTES.md "Features (Sec. 5.1)" leaves them open)
   edge belongs to the upper / counter-clockwise bin.
 - **Empty hull**: the all-zero feature and a ``EmptyHullWarning``. With surface voxels but no
   body voxels, the surface voxels stand in for the body.
+- **Subject normalization** (issue 11 §2, option ``scale``; None = the paper's metric
+  descriptor; the pipeline's default is "subject", ``VOLUME_NORMS``). A new subject differs in height and girth, which moves body parts across the
+  metric height bins and shifts every distance and count. With ``scale = (H, R, N)`` from
+  ``subject_scale`` (one figure per capture, from its own hulls: robust to the pose of any
+  one frame, unlike a per-frame hull height, which moves every bin when an arm is raised),
+  heights are in units of H (bins over ``SUBJECT_HEIGHT_RANGE``), distances in units of R
+  and counts in units of N. ``VOLUME_NORMS`` names the two variants ("metric", "subject").
 """
 
 from __future__ import annotations
@@ -46,6 +53,10 @@ N_HEIGHT = 16
 N_AZIMUTH = 36
 HEIGHT_RANGE = (0.0, 2.2)
 VOLUME_DIM = 2 * N_HEIGHT * N_AZIMUTH
+VOLUME_NORMS = ("subject", "metric")
+"""The descriptor's units: "subject" (the default, issue 11 §2) or "metric" (the paper's)."""
+# in units of the subject's height H: 1.3 H covers raised arms (2.2 m for a 1.7 m subject)
+SUBJECT_HEIGHT_RANGE = (0.0, 1.3)
 _SNAP = 9  # decimals (metres) the centre- and floor-relative coordinates are rounded to
 # in bin units: a voxel exactly on a bin edge (voxel layers often are: 2.2 m / 16 = 8 voxels
 # of 2.2 m / 128) goes to the upper bin whatever the rounding of the division
@@ -75,6 +86,42 @@ def centre_line(body_pts: np.ndarray) -> np.ndarray:
     return np.median(body[:, :2], axis=0)
 
 
+def subject_scale(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float]:
+    """(H, R, N) of one subject's capture, for ``volume_descriptor(scale=...)``.
+
+    H: the 90th percentile over frames of the body hull's height (max z - min z: the
+    standing height, whatever the frames with bent knees); R: the median over frames of the
+    median horizontal distance of the surface voxels from the centre line (the girth); N: the
+    median number of surface voxels per frame. ``frames``: (surface_pts, body_pts) pairs;
+    empty frames are skipped.
+    """
+    hs, rs, ns = [], [], []
+    for surf, body in frames:
+        surf = _as_points(surf, "surface_pts")
+        body = surf if body is None or len(body) == 0 else _as_points(body, "body_pts")
+        if len(surf) == 0:
+            continue
+        c = np.median(body[:, :2], axis=0)
+        hs.append(float(np.ptp(body[:, 2])))
+        rs.append(float(np.median(np.hypot(*(surf[:, :2] - c).T))))
+        ns.append(float(len(surf)))
+    if not hs:
+        raise ValueError("subject_scale: every frame's hull is empty")
+    return (float(np.percentile(hs, 90)), float(np.median(rs)), float(np.median(ns)))
+
+
+def norm_kwargs(volume_norm: str, scale: tuple[float, float, float] | None) -> dict:
+    """``volume_descriptor`` keyword arguments of one of ``VOLUME_NORMS`` ("metric": none;
+    "subject": the subject's ``scale`` and the height range in units of its height)."""
+    if volume_norm not in VOLUME_NORMS:
+        raise ValueError(f"unknown volume normalization {volume_norm!r}; one of {VOLUME_NORMS}")
+    if volume_norm == "metric":
+        return {}
+    if scale is None:
+        raise ValueError("the subject-normalized volume descriptor needs the subject's scale")
+    return {"scale": tuple(float(v) for v in scale), "height_range": SUBJECT_HEIGHT_RANGE}
+
+
 def volume_descriptor(
     surface_pts: np.ndarray,
     body_pts: np.ndarray | None = None,
@@ -83,6 +130,7 @@ def volume_descriptor(
     height_range: tuple[float, float] | None = HEIGHT_RANGE,
     frame: int | str | None = None,
     floor: float | None = None,
+    scale: tuple[float, float, float] | None = None,
 ) -> np.ndarray:
     """Cylindrical volume descriptor of one hull (Sec. 5.1): 16 x 36 x [count, mean distance].
 
@@ -100,6 +148,9 @@ def volume_descriptor(
     floor : optional z of the floor: heights are then measured from it instead of from the
         lowest body voxel (invariance to horizontal translations only; a jog's flight phase
         then shows in the feature).
+    scale : optional (H, R, N) of the subject (``subject_scale``): heights in units of H (and
+        ``height_range`` too; pass ``SUBJECT_HEIGHT_RANGE``), distances in units of R, counts
+        in units of N (module docstring). None: metric (the paper's descriptor).
 
     Returns
     -------
@@ -132,12 +183,15 @@ def volume_descriptor(
     zmin = body[:, 2].min() if floor is None else float(floor)
     if height_range is None:
         lo, span = 0.0, max(round(float(body[:, 2].max() - zmin), _SNAP), 1e-9)
+        if scale is not None:
+            span /= float(scale[0])
     else:
         lo, hi = float(height_range[0]), float(height_range[1])
         if not hi > lo:
             raise ValueError(f"volume_descriptor: height_range {height_range} is empty")
         span = hi - lo
-    h = (np.round(surf[:, 2] - zmin, _SNAP) - lo) * (n_height / span)
+    hu = 1.0 if scale is None else float(scale[0])
+    h = (np.round(surf[:, 2] - zmin, _SNAP) / hu - lo) * (n_height / span)
     ih = np.clip(np.floor(h + _EDGE), 0, n_height - 1).astype(np.intp)
 
     idx = ih * n_azimuth + ia
@@ -145,6 +199,9 @@ def volume_descriptor(
     sums = np.bincount(idx, weights=dist, minlength=n_bins)
     out[:n_bins] = counts
     np.divide(sums, counts, out=out[n_bins:], where=counts > 0)
+    if scale is not None:
+        out[:n_bins] /= float(scale[2])
+        out[n_bins:] /= float(scale[1])
     return out
 
 

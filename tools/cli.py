@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
 from hulltrack.tools.subjects import SUBJECTS
@@ -98,6 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("capture", type=Path)
     p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
     p.add_argument("--camera", help="view of the shape contexts (first camera)")
+    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
+                   help="volume descriptor units: subject (heights, radii and counts in units of "
+                        "the capture's own subject) or metric (the paper's)")
     _recon_args(p)
     p.add_argument("--force", action="store_true")
     p.add_argument("--rrd", type=Path)
@@ -111,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
     p.add_argument("--add", action="store_true",
                    help="add the --action(s) to the existing bank --out (trains only them)")
+    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
+                   help="volume descriptor units: subject (heights, radii and counts in units of "
+                        "the capture's own subject) or metric (the paper's)")
     p.add_argument("--iters", type=int, default=None, help="L-BFGS iterations per model")
     _recon_args(p)
     p.add_argument("--seed", type=int, default=0)

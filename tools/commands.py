@@ -92,7 +92,8 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 def cmd_describe(args: argparse.Namespace) -> int:
     cap = Capture.open(args.capture)
     fs, _ = pipeline.describe(cap, _recon_settings(args), feature=args.feature,
-                              camera=args.camera, rrd=args.rrd, force=args.force)
+                              camera=args.camera, rrd=args.rrd, force=args.force,
+                              volume_norm=args.volume_norm)
     shape = fs.values.shape if fs.values is not None else fs.contexts.shape
     print(f"{args.feature} features of {cap.n_frames} frames: {shape}")
     return 0
@@ -107,7 +108,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         actions.setdefault(name, []).append(Path(path))  # repeated: one capture per clip
     bank = pipeline.train(actions, args.out, kind=args.kind, feature=args.feature,
                           recon=_recon_settings(args), add=args.add, iters=args.iters,
-                          seed=args.seed, rrd=args.rrd)
+                          seed=args.seed, rrd=args.rrd, volume_norm=args.volume_norm)
     print(f"wrote bank {args.out}: {bank.kind}, {bank.feature_type}, actions {list(bank.actions)}")
     return 0
 

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from hulltrack.descriptors.shape_context import Codebook
+from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.motion.bank import add_action, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
@@ -153,34 +154,42 @@ def _reconstruct(cap: Capture, settings: ReconSettings, rrd: Path | None, skip_b
 
 # --------------------------------------------------------------------------- describe
 def feature_entry(cap: Capture, hulls: cache.Entry, feature: str,
-                  camera: str | None) -> cache.Entry:
+                  camera: str | None, volume_norm: str = "subject") -> cache.Entry:
     """The cache entry of the features made from the hull entry ``hulls``."""
     key: dict[str, Any] = {"feature": feature}
     if feature == "shape-context":
         key["camera"] = camera
+    else:
+        key["volume_norm"] = volume_norm
     return cache.entry(cap, "features", version=FEATURES_VERSION, settings=key,
                        inputs={"hull": hulls.digest})
 
 
 def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = "volume",
              camera: str | None = None, rrd: Path | None = None, progress: bool = True,
-             force: bool = False, skip_bad_frames: bool = False) -> tuple[FeatureSet, HullSet]:
+             force: bool = False, skip_bad_frames: bool = False,
+             volume_norm: str = "subject") -> tuple[FeatureSet, HullSet]:
     """Features of every frame (issue 4), cached beside the hulls; and the hulls.
 
     ``feature``: one of ``registry.FEATURE_TYPES``; ``camera``: the shape contexts' view
     (the first camera by default); ``force`` recomputes the features, not the hulls.
+    ``volume_norm``: the volume descriptor's units, ``descriptors.volume.VOLUME_NORMS``:
+    "subject" (default: heights, distances and counts in units of the capture's own subject,
+    issue 11 §2) or "metric" (the paper's descriptor).
     """
+    if volume_norm not in VOLUME_NORMS:
+        raise ValueError(f"unknown volume normalization {volume_norm!r}; one of {VOLUME_NORMS}")
     if feature not in registry.FEATURE_TYPES:
         raise ValueError(f"unknown feature {feature!r}; choose one of {registry.FEATURE_TYPES}")
     camera = camera or cap.cameras[0].name
     if camera not in cap.camera_names:
         raise ValueError(f"{cap.root}: no camera {camera!r} (cameras: {cap.camera_names})")
     hull_where, hulls = _reconstruct(cap, recon, None, skip_bad_frames, progress, False)
-    where = feature_entry(cap, hull_where, feature, camera)
+    where = feature_entry(cap, hull_where, feature, camera, volume_norm)
 
     def compute():
         if feature == "volume":
-            return volume_frames(hulls)
+            return volume_frames(hulls, volume_norm)
         silhouettes = hull_where.file("silhouettes")
         return shape_context_frames((i, load_silhouette(silhouettes, i, camera))
                                     for i in range(len(hulls)))
@@ -196,7 +205,8 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
 
 # --------------------------------------------------------------------------- train
 def _training_action(name: str, captures: Sequence[Path], recon: ReconSettings, feature: str,
-                     camera: str | None, progress: bool) -> TrainingAction:
+                     camera: str | None, progress: bool,
+                     volume_norm: str = "subject") -> TrainingAction:
     """An action's training captures (one per clip) joined as one action, features raw."""
     parts = []
     for capture in captures:
@@ -205,9 +215,11 @@ def _training_action(name: str, captures: Sequence[Path], recon: ReconSettings, 
         if motion is None:
             raise ValueError(f"{capture}: action {name!r} has no mocap ground truth "
                              "(mocap/motion.npz); a training capture needs it")
-        fs, hulls = describe(cap, recon, feature=feature, camera=camera, progress=progress)
+        fs, hulls = describe(cap, recon, feature=feature, camera=camera, progress=progress,
+                             volume_norm=volume_norm)
         parts.append((cap.cameras, motion, fs, hulls))
-    return join_clips(name, parts, [str(c) for c in captures])
+    return join_clips(name, parts, [str(c) for c in captures],
+                      subject=feature == "volume" and volume_norm == "subject")
 
 
 def _capture_list(captures) -> list[str]:
@@ -229,13 +241,16 @@ def _bank_recon(bank) -> ReconSettings | None:
 def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "independent",
           feature: str = "volume", recon: ReconSettings = DEFAULT_RECON, add: bool = False,
           iters: int | None = None, seed: int = 0, rrd: Path | None = None,
-          progress: bool = True, camera: str | None = None):
+          progress: bool = True, camera: str | None = None, volume_norm: str = "subject"):
     """Train (or extend, ``add``) a model bank from training captures per action (Sec. 4.4).
 
     The bank's settings remember each action's captures, the reconstruction settings and the
     shape-context camera, so that ``--add`` can rebuild the earlier actions' training data
     (their features come from the captures' caches) and tracking uses the same features.
     Returns the bank, written to ``out``; ``rrd`` records its latents and interpolated paths.
+    ``volume_norm``: the volume descriptor's units (``describe``), kept in the bank's
+    settings so that tracking describes the test capture the same way; ``--add`` keeps the
+    bank's.
     """
     if kind not in registry.BANK_KINDS:
         raise ValueError(f"unknown bank kind {kind!r}; one of {registry.BANK_KINDS}")
@@ -243,6 +258,7 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
     if bank is not None:
         recon = _bank_recon(bank) or recon
         camera = bank.settings.get("camera", camera)
+        volume_norm = bank_volume_norm(bank)
         clash = sorted(set(actions) & set(bank.actions))
         if clash:
             raise ValueError(f"{out}: the bank already has action(s) {clash}")
@@ -251,7 +267,7 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
     def load(name: str, captures) -> TrainingAction:
         captures = [captures] if isinstance(captures, (str, Path)) else list(captures)
         return _training_action(name, [Path(c) for c in captures], recon, feature, camera,
-                                progress)
+                                progress, volume_norm)
 
     loaded = {n: load(n, p) for n, p in actions.items()}
     previous = ({n: load(n, p) for n, p in bank.settings["captures"].items()}
@@ -280,6 +296,8 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
         bank.settings["captures"] = {n: _capture_list(p) for n, p in actions.items()}
         bank.settings["recon"] = asdict(recon)
         bank.settings["camera"] = next(iter(loaded.values())).camera.name
+        if feature == "volume":
+            bank.settings["volume_norm"] = volume_norm
     save_bank(bank, out)
     if rrd is not None:
         log_bank(bank, rrd, interpolated)
@@ -309,12 +327,19 @@ def _track_recon(bank, bank_dir: Path,
     return own
 
 
+def bank_volume_norm(bank) -> str:
+    """The volume descriptor's units a bank was trained with; a bank that does not say is
+    older than the subject normalization, so "metric"."""
+    return str(bank.settings.get("volume_norm", "metric"))
+
+
 def capture_features(cap: Capture, bank, recon: ReconSettings,
                      progress: bool = True) -> tuple[np.ndarray, HullSet]:
     """(T, F) raw features of a capture in the bank's feature type, and its hulls."""
     camera = bank.settings.get("camera")
     fs, hulls = describe(cap, recon, feature=bank.feature_type,
-                         camera=camera if camera in cap.camera_names else None, progress=progress)
+                         camera=camera if camera in cap.camera_names else None, progress=progress,
+                         volume_norm=bank_volume_norm(bank))
     if bank.feature_type == "volume":
         return fs.values, hulls
     return fs.bof(Codebook.from_dict(bank.codebook)), hulls

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hulltrack.descriptors.shape_context import contour_points, shape_contexts
-from hulltrack.descriptors.volume import volume_descriptor
+from hulltrack.descriptors.volume import norm_kwargs, subject_scale, volume_descriptor
 from hulltrack.recon.camera import Camera
 from hulltrack.recon.hull import Carver, Grid, carve_open3d, surface_voxels
 from hulltrack.recon.silhouette import SilhouetteConfig, extract_silhouette
@@ -29,7 +29,8 @@ from hulltrack.tools.io.hulls import HullSet
 from hulltrack.tools.recon_settings import ReconSettings
 
 __all__ = ["FeatureFrame", "HullFrame", "carve_frames", "collect_features", "collect_hulls",
-           "replay_features", "replay_hulls", "shape_context_frames", "volume_frames"]
+           "hull_scale", "replay_features", "replay_hulls", "shape_context_frames",
+           "volume_frames"]
 
 
 # --------------------------------------------------------------------------- hulls
@@ -119,11 +120,19 @@ class FeatureFrame:
     contour: np.ndarray | None = None
 
 
-def volume_frames(hulls: HullSet) -> Iterator[FeatureFrame]:
-    """The raw volume descriptor of each hull (Sec. 5.1), from its surface and body voxels."""
+def hull_scale(hulls: HullSet) -> tuple[float, float, float]:
+    """The subject's (height, radius, count) from all of a capture's hulls (issue 11 §2)."""
+    return subject_scale((hulls.surface_points(i), hulls.body_points(i))
+                         for i in range(len(hulls)))
+
+
+def volume_frames(hulls: HullSet, volume_norm: str = "subject") -> Iterator[FeatureFrame]:
+    """The raw volume descriptor of each hull (Sec. 5.1), from its surface and body voxels;
+    ``volume_norm`` "subject": in units of the capture's own subject (``hull_scale``)."""
+    kw = norm_kwargs(volume_norm, hull_scale(hulls) if volume_norm == "subject" else None)
     for i in range(len(hulls)):
         yield FeatureFrame(i, values=volume_descriptor(hulls.surface_points(i),
-                                                       hulls.body_points(i)))
+                                                       hulls.body_points(i), **kw))
 
 
 def shape_context_frames(masks: Iterable[tuple[int, np.ndarray]]) -> Iterator[FeatureFrame]:

@@ -15,12 +15,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from hulltrack.descriptors import path_features as pf
+from hulltrack.descriptors.volume import norm_kwargs
 from hulltrack.motion.bank import ActionData
 from hulltrack.motion.paths import world_path_joints
 from hulltrack.motion.skeleton import BONES, Motion
 from hulltrack.recon.camera import Camera
 from hulltrack.tools.io.features import FeatureSet
 from hulltrack.tools.io.hulls import HullSet
+from hulltrack.tools.stages import hull_scale
 
 __all__ = ["PathObserver", "TrainingAction", "action_data", "join_clips", "path_feature_fn"]
 
@@ -41,6 +43,8 @@ class TrainingAction:
     hulls : its hulls (for the volume paths' interpolation)
     camera : the shape contexts' view (for the 2-D paths); the first camera for volume
     clip_lengths : frames of each clip (each its own GPDM sequence)
+    scales : (T, 3) per frame, the subject scale of its clip's capture (``stages.hull_scale``)
+        for subject-normalized volume paths; None for metric descriptors
     """
 
     name: str
@@ -49,15 +53,19 @@ class TrainingAction:
     hulls: HullSet
     camera: Camera
     clip_lengths: tuple[int, ...]
+    scales: np.ndarray | None = None
 
 
 def join_clips(name: str, parts: Sequence[tuple[Sequence[Camera], Motion, FeatureSet, HullSet]],
-               where: Sequence[str]) -> TrainingAction:
+               where: Sequence[str], subject: bool = False) -> TrainingAction:
     """An action's clips (cameras, motion, features, hulls per training capture) as one action.
 
     ``where``: each part's capture, for the messages. The clips must share one rig; their
-    motions, features and hulls are concatenated in order.
+    motions, features and hulls are concatenated in order. ``subject``: keep each frame's
+    subject scale (its capture's), for the subject-normalized path features.
     """
+    scales = (np.concatenate([np.tile(hull_scale(p[3]), (len(p[3]), 1)) for p in parts])
+              if subject else None)
     cams0, m0, fs0, h0 = parts[0]
     for (cams, *_), w in zip(parts[1:], where[1:]):
         if [c.name for c in cams] != [c.name for c in cams0]:
@@ -65,14 +73,14 @@ def join_clips(name: str, parts: Sequence[tuple[Sequence[Camera], Motion, Featur
     by_name = {c.name: c for c in cams0}
     camera = by_name[fs0.camera] if fs0.camera else cams0[0]
     if len(parts) == 1:
-        return TrainingAction(name, m0, fs0, h0, camera, (len(m0),))
+        return TrainingAction(name, m0, fs0, h0, camera, (len(m0),), scales)
     motions = [p[1] for p in parts]
     labels = [lab for m in motions for lab in (m.labels or [name] * len(m))]
     motion = Motion(m0.skeleton, np.concatenate([m.poses for m in motions]),
                     np.concatenate([m.root for m in motions]), m0.fps, name, labels)
     return TrainingAction(name, motion, FeatureSet.concatenate([p[2] for p in parts]),
                           HullSet.concatenate([p[3] for p in parts]), camera,
-                          tuple(len(m) for m in motions))
+                          tuple(len(m) for m in motions), scales)
 
 
 def action_data(action: TrainingAction, codebook=None) -> ActionData:
@@ -101,9 +109,13 @@ def path_feature_fn(feature: str, voxel: float, actions: Mapping[str, TrainingAc
         joints = world_path_joints(a.motion, path.i, b.motion, path.j, path.poses, path.u)
         ja, jb = a.motion.positions()[path.i], b.motion.positions()[path.j]
         surfaces = [] if on_path is not None else None
+        kw = {}
+        if ta.scales is not None:
+            # the two end frames' subjects (one, for one training subject): the mean scale
+            kw = norm_kwargs("subject", 0.5 * (ta.scales[path.i] + tb.scales[path.j]))
         out = pf.path_volume_descriptors(ta.hulls.body_points(path.i), ja,
                                          tb.hulls.body_points(path.j), jb, joints, voxel=voxel,
-                                         bones=BONES, surfaces_out=surfaces)
+                                         bones=BONES, surfaces_out=surfaces, **kw)
         if on_path is not None:
             on_path(a.name, b.name, int(path.i), int(path.j), surfaces)
         return out

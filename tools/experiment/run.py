@@ -22,10 +22,10 @@ import numpy as np
 
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
 from hulltrack.motion.threads import torch_threads
-from hulltrack.tools.experiment.provenance import REPO, load_average, machine_info, now
 from hulltrack.tools.experiment.floors import nearest_pose_mm
 from hulltrack.tools.experiment.plot import Figure14, plot_figure14
 from hulltrack.tools.experiment.protocols import PROTOCOLS, Training, group_by_training
+from hulltrack.tools.experiment.provenance import REPO, load_average, machine_info, now
 from hulltrack.tools.experiment.records import NEAREST_POSE, Record, SequenceInfo
 from hulltrack.tools.experiment.render import clip_spec, render, sequence_spec
 from hulltrack.tools.experiment.report import build_results, format_markdown, write_results
