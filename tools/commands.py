@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -17,6 +19,7 @@ from hulltrack.tools import pipeline
 from hulltrack.tools.demo import run_demo
 from hulltrack.tools.experiment import run_experiment
 from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.recordings import log_capture
 from hulltrack.tools.studio.synth import synthesize_capture
@@ -128,13 +131,16 @@ def cmd_track(args: argparse.Namespace) -> int:
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     report = pipeline.evaluate(args.track)
-    print(f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames")
+    # with --json, stdout holds exactly the one JSON object (for scripts); the summary for a
+    # person goes to stderr then
+    say = functools.partial(print, file=sys.stderr if args.json else sys.stdout)
+    say(f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames")
     for action, rms in report.get("per_action_rms_mm", {}).items():
-        print(f"  {action:>16}: {rms:.1f} mm")
+        say(f"  {action:>16}: {rms:.1f} mm")
     if report.get("selection_accuracy") is not None:
-        print(f"selected model = true action on {100 * report['selection_accuracy']:.1f}% of frames")
+        say(f"selected model = true action on {100 * report['selection_accuracy']:.1f}% of frames")
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(to_jsonable(report), allow_nan=False))
     return 0
 
 

@@ -92,7 +92,9 @@ def test_train_track_evaluate_through_the_cli(studio, tmp_path, capsys):
                  "--particles", "200", "--out", str(track_file)]) == 0
     capsys.readouterr()
     assert main(["evaluate", str(track_file), "--json"]) == 0
-    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    out = capsys.readouterr()
+    report = json.loads(out.out)  # stdout is exactly one JSON object; the summary is stderr's
+    assert "RMS joint error" in out.err
     assert report["frames"] == 60
     assert np.isfinite(report["rms_mm"]) and report["rms_mm"] > 0
     # a test subject with other proportions: loose bounds, the experiment measures it properly
