@@ -69,7 +69,8 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
     print()
     print(table)
     summary = {"seconds": time.perf_counter() - t0, "size": list(size), "particles": particles,
-               "methods": {m: {"rms_mm": r["rms_mm"], "selection_accuracy": r["selection_accuracy"]}
+               "methods": {m: {k: r[k] for k in ("rms_mm", "selection_accuracy",
+                                                 "selection_accuracy_away")}
                            for m, r in results.items()}}
     write_json(out / "results.json", summary)
     print(f"\nwrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
@@ -80,10 +81,14 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
 
 
 def format_table(results: dict[str, dict]) -> str:
-    """Markdown table: RMS (mm) and model-selection accuracy per method."""
-    lines = ["| method | RMS (mm) | selected = true action |", "|---|---|---|"]
+    """Markdown table: RMS (mm) and model-selection accuracy per method (all frames / away
+    from transitions, more than 15 frames from a change of action)."""
+
+    def pct(v) -> str:
+        return "-" if v is None or not np.isfinite(v) else f"{100 * v:.0f}%"
+
+    lines = ["| method | RMS (mm) | selected = true action (all / away) |", "|---|---|---|"]
     for m, r in results.items():
-        acc = r.get("selection_accuracy")
-        acc_s = "-" if acc is None or not np.isfinite(acc) else f"{100 * acc:.0f}%"
-        lines.append(f"| {m} | {r['rms_mm']:.1f} | {acc_s} |")
+        lines.append(f"| {m} | {r['rms_mm']:.1f} | {pct(r.get('selection_accuracy'))} / "
+                     f"{pct(r.get('selection_accuracy_away'))} |")
     return "\n".join(lines)
