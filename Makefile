@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo lint bench clean
+.PHONY: setup test test-fast demo lint bench clean
 
 setup: $(STAMP)
 
@@ -17,6 +17,10 @@ $(STAMP): pyproject.toml
 
 test: setup
 	$(BIN)/python -m pytest
+
+# while iterating: everything but the end-to-end runs marked slow (the demo, minutes)
+test-fast: setup
+	$(BIN)/python -m pytest -m "not slow"
 
 demo: setup
 	$(BIN)/hulltrack demo

@@ -1,9 +1,8 @@
 """The demo end to end at a reduced image size: the paper's claim on the procedural studio.
 
 Training subject walk and jog, test subject (other proportions) walk -> jog -> walk, real
-hulls and volume descriptors, all five methods. Measured at 320x240 (2026-12-13): M5 39.8 mm
-and 93% of the frames away from transitions in the true action's model; the bounds below
-leave room for platform noise but fail if tracking through the change of action breaks.
+hulls and volume descriptors, all five methods, at 320x240. The bounds below leave room for
+platform noise but fail if tracking through the change of action breaks.
 """
 
 from __future__ import annotations
@@ -16,6 +15,9 @@ import pytest
 from hulltrack.tools import rrlog
 from hulltrack.tools.demo import run_demo
 from hulltrack.tools.pipeline import evaluate
+
+# the whole demo pipeline (render, carve, train three banks, track five methods): minutes
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
