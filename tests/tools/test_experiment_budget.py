@@ -90,21 +90,24 @@ class _Bank:
         self.kind, self.models = "independent", [_Model("a"), _Model("b")]
 
 
-def test_model_floor_takes_each_frame_from_its_actions_model(monkeypatch):
+def test_model_floor_is_the_best_model_per_frame(monkeypatch):
     from hulltrack.motion.procedural import procedural_motion
 
     calls = []
 
     def fake(gpdm, skeleton, poses):
         calls.append((gpdm, len(poses)))
-        return np.full(len(poses), {"a": 1.0, "b": 2.0}[gpdm]), None
+        # model a fits the first four frames best, model b the last three
+        better = np.arange(len(poses)) < 4
+        return np.where(better, 1.0, 3.0) if gpdm == "a" else np.where(better, 2.0, 2.0), None
 
     monkeypatch.setattr(floors, "_model_floor", fake)
     motion = procedural_motion("walk", 7, seed=0)
     labels = ["a", "a", "x", "b", "b", "b", "a"]
     out = floors.model_floor_mm(_Bank(), motion, labels)
-    np.testing.assert_array_equal(out, [1, 1, np.nan, 2, 2, 2, 1])
-    assert sorted(calls) == [("a", 3), ("b", 3)]  # one optimization per model
+    # the best model per frame, whatever the label; NaN where the action has no model
+    np.testing.assert_array_equal(out, [1, 1, np.nan, 1, 2, 2, 2])
+    assert sorted(calls) == [("a", 7), ("b", 7)]  # one optimization per model
     with pytest.raises(ValueError, match="labels"):
         floors.model_floor_mm(_Bank(), motion, labels[:3])
 

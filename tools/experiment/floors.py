@@ -41,21 +41,22 @@ def nearest_pose_mm(train_poses: np.ndarray, test: Motion,
 
 
 def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]) -> np.ndarray:
-    """(T,) per-frame model floor (mm): the pose of the true action's model nearest to the
-    truth (``tracker.budget.model_floor_mm``, its defaults); NaN where the frame's action has
-    no model in the independent ``bank``.
+    """(T,) per-frame model floor (mm): the pose the independent ``bank`` can express nearest
+    to the truth, the best over its models of ``tracker.budget.model_floor_mm`` (its
+    defaults); NaN where the frame's action has no model (those frames are not scored).
 
-    The floor of a frame depends on its own truth and its action's model only, so the frames
-    of each action are optimized together.
+    Over all models, not only the labelled action's: the filter may express a frame with any
+    model, and on a crossfaded transition the label changes before the motion does, so the
+    labelled model's floor is no floor there (the demo: 21.4 mm for the labelled model, 5.9 mm
+    over both, M5 itself 16.9 mm).
     """
     if bank.kind != "independent":
         raise ValueError(f"the model floor needs an independent bank, not {bank.kind!r}")
     labels = np.asarray(list(labels), dtype=object)
     if len(labels) != len(test):
         raise ValueError(f"{len(labels)} labels for the {len(test)} frames of {test.name!r}")
-    out = np.full(len(test), np.nan)
-    for model in bank.models:
-        at = labels == model.name
-        if at.any():
-            out[at] = _model_floor(model.gpdm, test.skeleton, test.poses[at])[0]
+    names = [m.name for m in bank.models]
+    out = np.min([_model_floor(m.gpdm, test.skeleton, test.poses)[0] for m in bank.models],
+                 axis=0)
+    out[~np.isin(labels, names)] = np.nan
     return out

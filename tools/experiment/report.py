@@ -246,9 +246,9 @@ def _budget_tables(results: dict) -> list[str]:
     cols = [c for c in COLUMNS]
     lines = ["## Where the error comes from (error budget)", "",
              ("RMS joint error (mm) over the same frames: the nearest training pose (any "
-              "action: the representation floor), the model floor (per frame, the true "
-              "action's model of the independent bank at its best latent point, "
-              "`tracker.budget.model_floor_mm`), the oracle-selection track (M5's filter with "
+              "action: the representation floor), the model floor (per frame, the best "
+              "pose any model of the independent bank expresses, each at its best latent "
+              "point, `tracker.budget.model_floor_mm`), the oracle-selection track (M5's filter with "
               "its particles held in the true action's model), and M1-M5. Model floor to "
               "oracle: tracking within the right model; oracle to M5: choosing the model. "
               "`budget.png` draws these per set."), "", f"{results.get('no_model_rule', '')}", ""]
