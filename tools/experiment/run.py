@@ -337,6 +337,9 @@ def _run_set(run: _Run, s: ExperimentSet, want_figure: bool
     n = s.number
     by_protocol = {p: group_by_training(s, make_protocol(p, run.loso)) for p in run.protocols}
     by_protocol = {p: g for p, g in by_protocol.items() if g}
+    if not by_protocol:
+        print(f"set {n}: no test sequence of it is part of protocol(s) {list(run.protocols)}")
+        return [], [], None, {}
     trainings = list(dict.fromkeys(t for g in by_protocol.values() for t in g))
     t0 = time.perf_counter()
     train_caps, test_caps, infos = _render_set(run, s, trainings)
