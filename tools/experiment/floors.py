@@ -1,10 +1,10 @@
 """The error budget's floors on one test sequence (issue 11 section 1), and which frames count.
 
-The figures themselves are ``tracker.budget``'s; here they are taken per sequence and per
-frame's true action:
+The figures themselves are ``tracker.budget``'s; here they are taken per sequence:
 
 - ``nearest_pose_mm``: the representation floor, the nearest training pose of any action;
-- ``model_floor_mm``: the model floor of each frame's true action's model (independent bank);
+- ``model_floor_mm``: the model floor, the best pose any model of the independent bank
+  expresses per frame;
 - ``scored_frames``: the frames with a model (the no-model rule of ``sets.toml``): the others
   are NaN in every figure of the sequence, and left out of its RMS and selection.
 """

@@ -248,8 +248,9 @@ def _budget_tables(results: dict) -> list[str]:
              ("RMS joint error (mm) over the same frames: the nearest training pose (any "
               "action: the representation floor), the model floor (per frame, the best "
               "pose any model of the independent bank expresses, each at its best latent "
-              "point, `tracker.budget.model_floor_mm`), the oracle-selection track (M5's filter with "
-              "its particles held in the true action's model), and M1-M5. Model floor to "
+              "point, `tracker.budget.model_floor_mm`), the oracle-selection track (M5's "
+              "filter with its particles held in the true action's model), and M1-M5. Model "
+              "floor to "
               "oracle: tracking within the right model; oracle to M5: choosing the model. "
               "`budget.png` draws these per set."), "", f"{results.get('no_model_rule', '')}", ""]
     for protocol, by_feature in budget.items():
