@@ -11,14 +11,14 @@ floors (the error budget, issue 11 section 1). Each figure becomes a ``Record``;
 ``report.build_results`` turns the records into the tables, written after every set so that
 a partial run leaves its tables.
 
-The pipeline's stages are called here and only here (``_describe``, ``_train``, ``_track``,
-``_evaluate``).
+The pipeline's stages are called here and only here, in the jobs ``_prepare``, ``_train``,
+``_track`` and ``_model_floor``, which ``jobs.Workers`` runs side by side (``--jobs``): per
+set, first every capture, then every bank, then every track and floor.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence as Sequence_
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -159,7 +159,7 @@ def _train(ctx: _Ctx, captures: dict[str, list[Path]], out: Path, kind: str,
 
 
 def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
-           oracle: bool = False, rrd: Path | None = None, compare: Sequence_[Path] = ()
+           oracle: bool = False, rrd: Path | None = None, compare: tuple[Path, ...] = ()
            ) -> tuple[dict, list[str], float]:
     """Track into ``out`` and evaluate it: ``tools.pipeline.evaluate``'s report (with the
     track's path), the track's selected actions and the seconds."""
@@ -321,8 +321,8 @@ def _figure14(run: _Run, s: ExperimentSet, banks: dict[_Group, dict[str, Path]],
         figure = Figure14(s.number, q.name, feature, info[q.name].transitions,
                           info[q.name].labels, {m: records[m].per_frame_mm for m in METHODS})
         plot_figure14(figure, run.out / "figure14.png")
-        tracks = [run.track_path(s.number, g.training, feature, q.name, m)
-                  for m in METHODS if m != "M5"]
+        tracks = tuple(run.track_path(s.number, g.training, feature, q.name, m)
+                       for m in METHODS if m != "M5")
         _track(run.ctx, test_caps[q.name], bank[METHOD_BANK_KIND["M5"]], "M5",
                run.track_path(s.number, g.training, feature, q.name, "M5_rrd"),
                rrd=run.out / "figure14.rrd", compare=tracks)
