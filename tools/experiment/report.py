@@ -313,8 +313,9 @@ def _learning(results: dict) -> list[str]:
     kinds = [k for k in BANK_KINDS if any(k in r["banks"] for r in rows)]
     method = {k: "/".join(m for m in METHODS if METHOD_BANK_KIND[m] == k) for k in kinds}
     lines = ["## Learning time (Sec. 4.4; issue 11 section 6)", "",
-             ("Each bank's own training, wall seconds (CPU seconds), in one process with one "
-              "torch thread; the independent bank includes its transition paths and their "
+             ("Each bank's own training, wall seconds (CPU seconds of the process that trained "
+              "it, one torch thread; with several workers, banks train side by side, one per "
+              "worker); the independent bank includes its transition paths and their "
               "features. Stopped: the GPDMs' L-BFGS stop (converged / max_iter)."), "",
              "| set | protocol | group | feature | actions | frames | "
              + " | ".join(f"{k} ({method[k]})" for k in kinds)
