@@ -14,7 +14,7 @@ import torch
 
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["DIFFUSION_SCALES", "DTYPES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
+__all__ = ["ACTION_LABELS", "DIFFUSION_SCALES", "DTYPES", "ESTIMATES", "MODEL_MASSES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
            "TrackerConfig"]
 
 DIFFUSION_SCALES = ("step", "latent_spread", "dynamics_noise")
@@ -25,6 +25,15 @@ PORTAL_RULES = ("likelihood", "variance")
 
 SWITCH_SCORES = ("equal", "sum")
 """How M4 compares its current model with the models its portal hops reached."""
+
+MODEL_MASSES = ("markov", "global")
+"""How M5 shares its particles and its belief among the models (``TrackerConfig.model_mass``)."""
+
+ACTION_LABELS = ("pose", "model")
+"""How an independent bank's selected action is named (``TrackerConfig.action_label``)."""
+
+ESTIMATES = ("selected", "mixture")
+"""Step 4's pose (``TrackerConfig.estimate``)."""
 
 SPREAD_SAMPLES = ("real", "all")
 """The training latents a spread starts from (``TrackerConfig.spread_samples``)."""
@@ -66,6 +75,39 @@ class TrackerConfig:
         of the paths to other actions, which fit those actions almost as well as their own
         models: spread there, M3 locks onto the wrong model (CMU 35 bank on subject 8's walk:
         106 mm with "all", 69 mm with "real").
+    model_mass : how M5 holds its belief over the models (``tracker.policies.MarkovModelMass``).
+        "global" (the paper's): one resampling over all particles of all models, so that a
+        model's particle count is its share of the likelihood mass, and step 4 compares the
+        models' summed likelihoods; a model that loses its particles can come back only
+        through portal hops, and a few hopped particles decide the selection. "markov"
+        (default): each model keeps its own mass, predicted by a Markov switching prior
+        (leave the current action with probability ``switch_rate``) and updated by its
+        particles' mean likelihood (each model's filter evidence); the particles are resampled
+        within each model, every model keeps at least ``min_share`` of an even share, and
+        step 4 selects the model of largest mass. Demo, seeds 0-4, M5 RMS: 18.3 mm ("global")
+        -> 13.3 mm ("markov" with the defaults below); on a training subject's walk in a
+        bank of another subject (CMU 08_08 in a CMU 35 bank, leave-one-subject-out data) M5
+        stays at 65-66 mm either way (issue 11 §5, docs/results).
+    switch_rate : "markov": the prior probability per frame of leaving the current action
+        (spread evenly over the other models). It bounds every predicted mass below, so a
+        switch needs about log((1 - rate) / rate) nats of evidence. Chosen on the demo
+        (seeds 0-4, with ``estimate="mixture"``, M5 RMS): 0.02: 17.1 mm, 0.05: 16.0, 0.1:
+        13.6, 0.2: 13.3, 0.3: 13.0; 0.2 is the middle of the flat range (a "rare switch"
+        prior such as 0.02 makes the switch lag the transition by ~10 frames).
+    min_share : "markov": each model keeps at least ceil(min_share * n_particles / M)
+        particles after resampling (the rest follow the masses), so that a model can show
+        that the subject changed action before portal hops bring particles to it.
+    estimate : step 4's pose. "mixture" (default): the models' poses f_O^P (each of its
+        weighted mean latent) averaged by the models' score shares, Bayesian model averaging,
+        which equals "selected" away from transitions, where one model holds the mass;
+        "selected" (the paper's): f_O^P of the weighted mean latent of the selected model.
+        Demo, seeds 0-4 ("selected" -> "mixture"): M5 14.9 -> 13.3 mm, M4 12.9 -> 12.7 mm.
+    action_label : how M3-M5 name the selected action. "pose" (default): the label of the
+        selected model's training sample nearest to the estimate's latent, where a
+        synthesized path sample shows the action of the path end it is nearer to (as M1 / M2
+        name theirs); "model" (the paper's): the selected model's name, which calls a
+        walk-like pose on a walk-to-jog path in the jog model "jog" (CMU 08_08 walk in a CMU
+        35 bank: M5 selection away from transitions 92 % with "model", 97-100 % with "pose").
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -87,6 +129,11 @@ class TrackerConfig:
     portal_rule: str = "likelihood"
     switch_score: str = "equal"
     spread_samples: str = "real"
+    model_mass: str = "markov"
+    estimate: str = "mixture"
+    action_label: str = "pose"
+    switch_rate: float = 0.2
+    min_share: float = 0.2
     dtype: str = "float32"
     device: str = "cpu"
     num_threads: int | None = 1
@@ -100,7 +147,9 @@ class TrackerConfig:
             raise ValueError(f"unknown diffusion_scale {self.diffusion_scale!r}; one of "
                              f"{DIFFUSION_SCALES}")
         for name, allowed in (("portal_rule", PORTAL_RULES), ("switch_score", SWITCH_SCORES),
-                              ("spread_samples", SPREAD_SAMPLES)):
+                              ("spread_samples", SPREAD_SAMPLES),
+                              ("model_mass", MODEL_MASSES), ("estimate", ESTIMATES),
+                              ("action_label", ACTION_LABELS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:
@@ -108,6 +157,10 @@ class TrackerConfig:
         for name in ("w_v", "w_o", "diffusion", "spread_diffusion", "prune_ratio"):
             if not (getattr(self, name) >= 0 and np.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
+        if not 0 < self.switch_rate < 0.5:
+            raise ValueError(f"switch_rate must be in (0, 0.5), got {self.switch_rate}")
+        if not 0 <= self.min_share <= 1:
+            raise ValueError(f"min_share must be in [0, 1], got {self.min_share}")
         if self.prune_ratio >= 1:
             raise ValueError(f"prune_ratio must be < 1, got {self.prune_ratio}")
         if self.num_threads is not None and self.num_threads < 1:

@@ -7,7 +7,8 @@ The state-space model (``tracker.state_space``) is the same for every method; wh
 - whether the next resampling draws from the selected model only (``SingleModelRestriction``,
   M3 / M4),
 - whether M3's switch test runs (``SwitchTest``),
-- and pruning (step 5, ``Pruning``, every method unless ``prune_ratio = 0``).
+- and pruning (step 5, ``Pruning``, every method unless ``prune_ratio = 0``),
+- how M5 holds its belief over the models (``MarkovModelMass``, ``model_mass="markov"``).
 
 ``policies_for(spec, config)`` builds a method's set. Only ``SwitchTest`` keeps state (its
 reference of recent fits), so the loop builds a new set for every track.
@@ -30,6 +31,7 @@ __all__ = [
     "ArgmaxScore",
     "CommitFromFreshSpread",
     "EqualCountScore",
+    "MarkovModelMass",
     "OracleSelection",
     "Policies",
     "Pruning",
@@ -113,6 +115,73 @@ class SingleModelRestriction:
         logw[mid != selected] = -np.inf
 
 
+class MarkovModelMass:
+    """M5 with ``model_mass="markov"``: every model keeps its own mass and its own particles.
+
+    The paper's M5 resamples all particles at once, so a model's particle count is its share
+    of the likelihood mass, and a model that loses its particles at a frame has none left to
+    show that the subject changed action: it can come back only through portal hops, and a
+    handful of hopped particles then decide the selection (the "portal ping-pong" of issue 11
+    §5). Here, as in a jump-Markov (multiple-model) particle filter, the belief over the models
+    is carried apart from the particles:
+
+    - prediction: pi_pred = (1 - r) pi + r (1 - pi) / (M - 1), a Markov switching prior with
+      rate r = ``switch_rate`` per frame, which bounds every mass below by about r / (M - 1);
+    - allocation: each model gets ceil(min_share P / M) particles, the rest in proportion to
+      its mass pi, resampled within the model by its own weights (``BankStateSpace.propagate``);
+    - weighting: a particle of model k carries the prior log(pi_pred_k / n_k), n_k the model's
+      particle count after the portal moves, so the weighted sum over a model's particles is
+      pi_pred_k times its mean likelihood (its filter's evidence), and step 4's score, the
+      log of that sum, is the model's log posterior mass, whatever its particle count.
+
+    Portal hops then move particles (places in the latent space of the other model) without
+    moving mass. The policy keeps the masses between frames; ``reset`` forgets them (a
+    spread).
+    """
+
+    def __init__(self, n_models: int, n_particles: int, rate: float, min_share: float) -> None:
+        self.M = n_models
+        self.P = n_particles
+        self.rate = rate if n_models > 1 else 0.0
+        self.floor = min(int(np.ceil(min_share * n_particles / n_models)),
+                         n_particles // n_models)
+        self.log_pred = np.full(n_models, -np.log(n_models))
+
+    def reset(self) -> None:
+        """Even masses (after a spread)."""
+        self.log_pred = np.full(self.M, -np.log(self.M))
+
+    def allocate(self, logw: np.ndarray, mid: np.ndarray) -> np.ndarray:
+        """(M,) particle counts of the next frame from the last frame's log weights ``logw``
+        (prior + log c, pruned): the masses are predicted by the switching prior and the
+        counts follow them above the floor (largest remainders)."""
+        b = np.searchsorted(mid, np.arange(self.M + 1), side="left")
+        logm = np.array([normalize_log_weights(logw[b[k]:b[k + 1]])[1] for k in range(self.M)])
+        pi, _ = normalize_log_weights(logm)
+        if pi is None:
+            pi = np.full(self.M, 1.0 / self.M)
+        post = pi
+        if self.M > 1:
+            pi = (1.0 - self.rate) * pi + self.rate * (1.0 - pi) / (self.M - 1)
+        self.log_pred = np.log(pi)
+        # the counts follow the updated masses (the prior only lends the weights): in a
+        # steady action the selected model keeps all but the floors, as M4 keeps all
+        free = self.P - self.floor * self.M
+        share = free * post
+        counts = self.floor + np.floor(share).astype(np.int64)
+        rest = self.P - int(counts.sum())
+        if rest > 0:  # largest remainders, ties to the lower index: deterministic
+            counts[np.argsort(-(share - np.floor(share)), kind="stable")[:rest]] += 1
+        return counts
+
+    def log_prior(self, mid: np.ndarray) -> np.ndarray:
+        """(P,) log(pi_pred_k / n_k) of every particle, k its model, n_k its model's count."""
+        n = np.bincount(mid, minlength=self.M).astype(np.float64)
+        with np.errstate(divide="ignore"):
+            per = self.log_pred - np.log(n)
+        return per[mid]
+
+
 @dataclass(frozen=True)
 class Pruning:
     """Step 5: particles whose likelihood is below ``ratio`` times that of the best particle
@@ -121,10 +190,21 @@ class Pruning:
     likelihoods depend on the feature normalization."""
 
     ratio: float
+    per_model: bool = False
 
-    def __call__(self, logw: np.ndarray) -> None:
-        """Remove (log weight -inf, in place) the particles below the threshold."""
-        logw[logw < np.max(logw) + np.log(self.ratio)] = -np.inf
+    def __call__(self, logw: np.ndarray, mid: np.ndarray | None = None) -> None:
+        """Remove (log weight -inf, in place) the particles below the threshold: relative to
+        the best particle overall, or (``per_model``, with the sorted ``mid``) to the best of
+        the particle's own model, which keeps every model's best particles (each model's
+        mass is carried apart, ``MarkovModelMass``)."""
+        if not self.per_model or mid is None:
+            logw[logw < np.max(logw) + np.log(self.ratio)] = -np.inf
+            return
+        b = np.searchsorted(mid, np.arange(int(mid.max(initial=-1)) + 2), side="left")
+        for lo, hi in zip(b[:-1], b[1:]):
+            if hi > lo:
+                seg = logw[lo:hi]
+                seg[seg < np.max(seg) + np.log(self.ratio)] = -np.inf
 
 
 class SwitchTest:
@@ -192,6 +272,7 @@ class Policies:
     restriction: SingleModelRestriction | None
     pruning: Pruning | None
     switch: SwitchTest | None
+    mass: MarkovModelMass | None = None
 
     def next_log_weights(self, logc: np.ndarray, mid: np.ndarray, selected: int,
                          evidence: bool) -> np.ndarray:
@@ -201,17 +282,17 @@ class Policies:
             if self.restriction is not None:
                 self.restriction(logw, mid, selected)
             if self.pruning is not None:  # relative to the best particle that may be resampled
-                self.pruning(logw)
+                self.pruning(logw, mid)
         return logw
 
 
 def policies_for(spec: MethodSpec, config: TrackerConfig,
-                 oracle: np.ndarray | None = None) -> Policies:
+                 oracle: np.ndarray | None = None, n_models: int = 1) -> Policies:
     """The policies of method ``spec`` with ``config``'s parameters (fresh state).
 
     ``oracle``: (T,) the true action's model index per frame (-1: none): the oracle-selection
     track (``OracleSelection``), which holds the particles in that model, without M3's
-    switch test.
+    switch test. ``n_models``: the bank's model count (M5's ``MarkovModelMass``).
     """
     if oracle is not None:
         return Policies(selection=OracleSelection(oracle), restriction=SingleModelRestriction(),
@@ -223,10 +304,15 @@ def policies_for(spec: MethodSpec, config: TrackerConfig,
         selection = CommitFromFreshSpread()
     else:
         selection = ArgmaxScore()
+    markov = (spec.portals and not spec.single_model and config.model_mass == "markov"
+              and n_models > 1)
     return Policies(
         selection=selection,
         restriction=SingleModelRestriction() if spec.single_model else None,
-        pruning=Pruning(config.prune_ratio) if config.prune_ratio > 0 else None,
+        pruning=Pruning(config.prune_ratio, per_model=markov) if config.prune_ratio > 0
+        else None,
         switch=SwitchTest(config.switch_ratio, config.switch_window)
         if spec.respread_switch else None,
+        mass=MarkovModelMass(n_models, config.n_particles, config.switch_rate, config.min_share)
+        if markov else None,
     )

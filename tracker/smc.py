@@ -32,7 +32,11 @@ Decisions (NOTES.md **decide** points owned here)
   predictions) re-spreads and weights the spread particles; if they vanish too the frame is
   treated as unobserved. Nothing produces NaN; -inf appears only as the log score of a model
   without particles and the log c of a particle that cannot be resampled.
-- M5: particles in all models at once, portals. Resampling is global over all models, so the
+- M5: particles in all models at once, portals. By default (``model_mass="markov"``,
+  ``policies.MarkovModelMass``) each model keeps its own mass under a Markov switching prior
+  and at least a floor of particles, resampled within the model; step 4 selects the model of
+  largest mass and, with ``estimate="mixture"``, averages the models' poses by their masses.
+  With ``model_mass="global"`` (the paper's) resampling is global over all models, so the
   models' particle counts follow their likelihood mass.
 - M4 (paths, switching): after every frame's selection the next resampling draws only from
   the selected model's particles (``policies.SingleModelRestriction``), so all particles live
@@ -126,7 +130,7 @@ class MultiModelFilter:
         self.selected = -1
         self.last_pose: np.ndarray | None = None
         self.last_latent: np.ndarray | None = None
-        self.policies = policies_for(self.spec, self.config, self.oracle)
+        self.policies = policies_for(self.spec, self.config, self.oracle, n_models=self.M)
 
     def _observation(self, feature: np.ndarray | None) -> np.ndarray | None:
         if feature is None:
@@ -140,7 +144,22 @@ class MultiModelFilter:
     def _particles(
         self, f: np.ndarray | None,
     ) -> tuple[torch.Tensor, np.ndarray, np.ndarray, bool]:
-        """Steps 1-3 of one frame: (x, mid, logc, respread); logc all -inf without ``f``."""
+        """Steps 1-3 of one frame: (x, mid, logc, respread); logc all -inf without ``f``.
+
+        With ``MarkovModelMass`` (M5's default), log c includes each particle's prior
+        log(pi_pred_k / n_k), so that sums over a model are its posterior mass.
+        """
+        x, mid, logc, respread = self._steps(f)
+        mass = self.policies.mass
+        if mass is not None:
+            if respread or self.x is None:
+                mass.reset()
+            logc = logc + mass.log_prior(mid)
+        return x, mid, logc, respread
+
+    def _steps(
+        self, f: np.ndarray | None,
+    ) -> tuple[torch.Tensor, np.ndarray, np.ndarray, bool]:
         ssm, rng, switch = self.ssm, self.rng, self.policies.switch
         held = None
         if isinstance(self.policies.selection, OracleSelection):
@@ -156,7 +175,9 @@ class MultiModelFilter:
         elif self.x is None:
             x, mid = ssm.spread(self.P, rng)
         else:
-            x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng)
+            counts = (None if self.policies.mass is None
+                      else self.policies.mass.allocate(self.logw_next, self.mid))
+            x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng, counts=counts)
             if ssm.portals and held is None:
                 x, mid = ssm.portal_moves(x, mid, rng, f)
         logc = ssm.log_weight(x, mid, f)
@@ -169,6 +190,18 @@ class MultiModelFilter:
             x, mid, logc = switch(ssm, rng, x, mid, logc, f)
         return x, mid, logc, False
 
+    def _mixture_pose(self, sel: int, pose: np.ndarray, share: np.ndarray, x: torch.Tensor,
+                      mid: np.ndarray, logc: np.ndarray) -> np.ndarray:
+        """Step 4 with ``estimate="mixture"``: the models' poses averaged by their score
+        shares (Bayesian model averaging; a model below 1e-3 of the mass is left out)."""
+        total, acc = share[sel], share[sel] * pose
+        for k in np.flatnonzero(share > 1e-3):
+            if k == sel or not np.any(mid == k):
+                continue
+            pk, _ = self.ssm.estimate(int(k), x, mid, logc, fallback_pose=pose)
+            total, acc = total + share[k], acc + share[k] * pk
+        return acc / total
+
     def step(self, feature: np.ndarray | None) -> FrameEstimate:
         """One frame: ``feature`` (F,) in the bank's normalized units, or None for a frame
         without observation (call ``observation_ok`` on the raw feature to decide)."""
@@ -180,6 +213,8 @@ class MultiModelFilter:
             # no usable likelihood: uninformative log c = 0 for every particle, so the scores
             # are the log particle counts and the next resampling is uniform
             logc = np.zeros(self.P)
+            if self.policies.mass is not None:
+                logc = self.policies.mass.log_prior(mid)
         scores = self.ssm.model_scores(mid, logc)
         if evidence:
             share, _ = normalize_log_weights(scores)
@@ -190,6 +225,8 @@ class MultiModelFilter:
             sel = self.selected if self.selected >= 0 else int(np.argmax(counts))
         if evidence or self.last_pose is None:
             pose, xbar = self.ssm.estimate(sel, x, mid, logc, fallback_pose=self.last_pose)
+            if self.config.estimate == "mixture" and evidence and self.M > 1:
+                pose = self._mixture_pose(sel, pose, share, x, mid, logc)
         else:  # no evidence: hold the previous estimate
             pose, xbar = self.last_pose, self.last_latent
         switched = self.selected >= 0 and sel != self.selected

@@ -136,6 +136,11 @@ class BankStateSpace:
         self.dtype = config.torch_dtype
         self.device = torch.device(config.device)
         self.models = [LatentModel(am, config, self.dtype, self.device) for am in bank.models]
+        labels = getattr(bank, "pose_labels", None)
+        for k, m in enumerate(self.models):
+            # the action each sample's pose shows (a path's samples: the nearer end's)
+            m.pose_label = (np.asarray(labels(k), dtype=str) if labels is not None
+                            else m.sample_action)
         dims = {m.d for m in self.models}
         if len(dims) != 1:
             raise ValueError(f"all models need one latent dimension, got {sorted(dims)}")
@@ -209,6 +214,27 @@ class BankStateSpace:
             W = np.full(len(logw), 1.0 / len(logw))
         return self._scheme(W, len(logw) if n is None else n, rng)
 
+    def resample_within(self, logw: np.ndarray, mid: np.ndarray, counts: np.ndarray,
+                        rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Step 2 with the models' particle counts fixed: ``counts[k]`` ancestors drawn among
+        model k's particles in proportion to their weights (``config.resampling``).
+
+        Returns (ancestors sorted by model, new) where ``new`` (M,) counts the particles of
+        the models that had none to draw from (no particle, or every weight vanished): the
+        caller spreads those afresh.
+        """
+        b = self.bounds(mid)
+        anc, new = [], np.zeros(self.M, dtype=np.int64)
+        for k in range(self.M):
+            if counts[k] == 0:
+                continue
+            W, _ = normalize_log_weights(logw[b[k]:b[k + 1]])
+            if W is None:
+                new[k] = counts[k]
+                continue
+            anc.append(b[k] + self._scheme(W, int(counts[k]), rng))
+        return (np.concatenate(anc) if anc else np.zeros(0, dtype=np.int64)), new
+
     def drift(self, x: torch.Tensor, mid: np.ndarray,
               ancestors: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
         """f_D of each ancestor in its model: the drifted copies, sorted by model.
@@ -237,10 +263,29 @@ class BankStateSpace:
         return x + torch.as_tensor(noise, dtype=self.dtype, device=self.device)
 
     def propagate(self, x: torch.Tensor, mid: np.ndarray, logw: np.ndarray,
-                  rng: np.random.Generator) -> tuple[torch.Tensor, np.ndarray]:
-        """Step 2: resample by the previous weights ``logw``, drift by f_D, diffuse (Eq. 2)."""
-        x, mid = self.drift(x, mid, self.resample(logw, rng))
-        return self.diffuse(x, mid, rng), mid
+                  rng: np.random.Generator,
+                  counts: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
+        """Step 2: resample by the previous weights ``logw``, drift by f_D, diffuse (Eq. 2).
+
+        ``counts`` (M,): the particles each model gets, resampled within the model
+        (``resample_within``; a model without particles to draw from is spread afresh);
+        None: one resampling over all particles (the paper).
+        """
+        if counts is None:
+            x, mid = self.drift(x, mid, self.resample(logw, rng))
+            return self.diffuse(x, mid, rng), mid
+        anc, new = self.resample_within(logw, mid, counts, rng)
+        parts_x, parts_m = [], []
+        if len(anc):
+            xd, md = self.drift(x, mid, anc)
+            parts_x.append(self.diffuse(xd, md, rng))
+            parts_m.append(md)
+        for k in np.flatnonzero(new):
+            xs, ms = self.spread(int(new[k]), rng, only=int(k))
+            parts_x.append(xs)
+            parts_m.append(ms)
+        x, mid = torch.cat(parts_x), np.concatenate(parts_m)
+        return self.sort(x, mid) if new.any() else (x, mid)
 
     def portal_moves(self, x: torch.Tensor, mid: np.ndarray, rng: np.random.Generator,
                      f: np.ndarray | None = None) -> tuple[torch.Tensor, np.ndarray]:
@@ -355,11 +400,13 @@ class BankStateSpace:
         return pose, xbar
 
     def action(self, k: int, xbar: np.ndarray) -> str:
-        """The action of model k at latent xbar: the model's name in an independent bank,
-        else (one unified model, M1 / M2) the label of the training sample nearest to xbar
-        (Euclidean, latent space)."""
-        if self.bank_kind == "independent":
-            return self.models[k].name
+        """The action of model k at latent xbar: the label of the training sample nearest to
+        xbar (Euclidean, latent space). In a unified model (M1 / M2) that is the sample's
+        action; in an independent bank with ``config.action_label="pose"`` (default) the
+        action its pose shows (``ModelBank.pose_labels``: a synthesized path sample names the
+        path end it is nearer to), with "model" the model's name (the paper's)."""
         m = self.models[k]
+        if self.bank_kind == "independent" and self.config.action_label == "model":
+            return m.name
         j = int(np.argmin(np.sum((m.X_np - xbar) ** 2, axis=1)))
-        return str(m.sample_action[j])
+        return str(m.pose_label[j])

@@ -249,6 +249,21 @@ class ModelBank:
             return 0
         return [m.name for m in self.models].index(action)
 
+    def pose_labels(self, k: int) -> np.ndarray:
+        """(N,) the action whose poses each sample of model k shows: a real sample's own
+        action; a synthesized sample of a path from a to b (Sec. 4.2) a in the first half of
+        the path's rows and b in the second, the half it is nearer to (a path's end rows are
+        real frames of a and b). The tracker names a selected action by these labels, as the
+        unified models' samples name theirs."""
+        m = self.models[k]
+        labels = np.asarray(m.sample_action, dtype=object).copy()
+        rows = np.flatnonzero(np.asarray(m.sample_path) >= 0)
+        for r in rows:
+            rec = self.paths[int(m.sample_path[r])]
+            frac = float(m.sample_path_index[r]) / (rec.n_synth + 1)
+            labels[r] = rec.source if frac < 0.5 else rec.target
+        return labels.astype(str)
+
     def link_portals(self) -> None:
         """Fill every model's portal arrays from ``portals`` (portals.py, first one wins)."""
         arrays = portal_arrays([m.latent for m in self.models], self.portals)

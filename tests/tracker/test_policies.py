@@ -20,15 +20,21 @@ from hulltrack.tracker.policies import (
 
 def test_prune_and_restrict_next_weights(fake):
     bank, F, _, _ = fake
-    cfg = TrackerConfig(n_particles=300, prune_ratio=0.01)
-    for method in ("M5", "M4"):
+    for method, mass in (("M5", "global"), ("M4", "global"), ("M5", "markov")):
+        cfg = TrackerConfig(n_particles=300, prune_ratio=0.01, model_mass=mass)
         flt = MultiModelFilter(bank, method, cfg, seed=0)
         e = flt.step(bank.normalize(F[0]))
         logc = e.particle_logc.astype(np.float64)
         kept = np.isfinite(flt.logw_next)
-        # M4 resamples only the selected model, and prunes relative to its best particle
-        pool = e.particle_model == e.selected if method == "M4" else np.ones(300, bool)
-        expect = pool & (logc >= logc[pool].max() + np.log(0.01) - 1e-6)
+        mid = e.particle_model
+        if mass == "markov":  # each model pruned relative to its own best particle
+            best = np.array([logc[mid == k].max() for k in range(flt.M)])[mid]
+            expect = logc >= best + np.log(0.01) - 1e-6
+            assert all(kept[mid == k].any() for k in range(flt.M))
+        else:
+            # M4 resamples only the selected model, and prunes relative to its best particle
+            pool = mid == e.selected if method == "M4" else np.ones(300, bool)
+            expect = pool & (logc >= logc[pool].max() + np.log(0.01) - 1e-6)
         np.testing.assert_array_equal(kept, expect)
         assert kept.sum() < 300  # the spread has particles far from the observation
 

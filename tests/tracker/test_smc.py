@@ -53,11 +53,17 @@ def test_missing_frames_respread_no_nan(fake):
         assert not np.isnan(r.log_scores).any()
         np.testing.assert_array_equal(r.poses[6], r.poses[4])  # held over the gap
         assert r.selected[5] == r.selected[6] == r.selected[4]
-        # no evidence: uninformative log c = 0, scores = log counts, shares = counts / P
-        assert np.all(r.particle_logc[[0, 5, 6]] == 0)
-        with np.errstate(divide="ignore"):
-            np.testing.assert_allclose(r.log_scores[5], np.log(r.counts[5]))
-        np.testing.assert_allclose(r.score_share[5], r.counts[5] / 100)
+        if method == "M5":  # MarkovModelMass: a re-spread resets the masses to even ones
+            M = r.counts.shape[1]
+            np.testing.assert_allclose(r.score_share[[0, 5, 6]], 1.0 / M)
+            np.testing.assert_allclose(np.exp(r.particle_logc[5]),
+                                       1.0 / (M * r.counts[5][r.particle_model[5]]), rtol=1e-5)
+        else:
+            # no evidence: uninformative log c = 0, scores = log counts, shares = counts / P
+            assert np.all(r.particle_logc[[0, 5, 6]] == 0)
+            with np.errstate(divide="ignore"):
+                np.testing.assert_allclose(r.log_scores[5], np.log(r.counts[5]))
+            np.testing.assert_allclose(r.score_share[5], r.counts[5] / 100)
         # after the gap it tracks again
         assert r.observed[7:].all() and np.isfinite(r.log_scores[7:]).any(axis=1).all()
 
