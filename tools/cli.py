@@ -1,25 +1,132 @@
 """``hulltrack``: the command line, one subcommand per stage, composing on capture directories.
 
-    hulltrack synth        mocap or procedural motion -> a synthetic studio capture
-    hulltrack reconstruct  capture -> silhouettes and voxel visual hulls (cached)
-    hulltrack describe     capture -> volume descriptors or shape contexts (cached)
-    hulltrack train        captures of actions -> a model bank
-    hulltrack track        capture + bank -> poses per frame
-    hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy
-    hulltrack experiment   the paper's Tables 1 and 2 on real mocap
-    hulltrack demo         everything above on the built-in procedural studio
+This module is the parser and the error boundary; the bodies are ``tools/commands.py``
+(``COMMANDS[name](args)``). The conventions every subcommand follows, and that a new one
+(``import``, ``export``, ``batch``, ...) gets by being added here:
+
+- **Adding a subcommand** takes a block here and a function in commands.py::
+
+      p = _command(sub, "export", "a track -> BVH, CSV or JSON in world coordinates")
+      p.add_argument("track", type=Path, help="the track file")
+      p.add_argument("--out", type=Path, required=True, metavar="FILE", help="...")
+
+  and ``COMMANDS["export"] = cmd_export``. ``_command`` gives it ``-q/-v``, ``--config``,
+  ``--debug``, ``--version`` and the help format; every option needs ``help=``
+  (tests/tools/test_cli.py walks the parser), and the default is shown by the formatter
+  (do not repeat it in the text).
+- **Option names:** ``--out`` is the one thing the command makes (a capture, a bank, a
+  track file, a file, or the folder everything goes under: say which with ``metavar``);
+  ``--rrd FILE`` a rerun recording; inputs are positional (``capture``, ``track``) or named
+  for what they are (``--bank``, ``--calibration``); the reconstruction settings come from
+  ``_recon_args``. Validate values in the parser with the types below (``positive_int``,
+  ``natural`` for seeds, ``positive_float``, ``int_list``), so that a wrong value is refused
+  before any work starts.
+- **Output:** results a script needs (the path written, the evaluation, the tables, one JSON
+  object) go to stdout through ``hulltrack.tools.logs.result``; everything else is a log
+  record (``logging.getLogger(__name__)``) on stderr, in the one format of tools/logs.py.
+  ``-q`` leaves warnings only and turns the progress bars off; ``-v`` adds debug records.
+  Progress bars come from tools/progress.py only.
+- **Errors:** raise ``hulltrack.tools.io.errors.UserError`` (or an I/O error class, all of
+  which derive from it) with a one-line message naming the file, camera, frame or key. The
+  boundary in ``main`` (``guarded``) turns it, an ``OSError`` or a library's read error
+  (``expected_errors``) into ``hulltrack CMD: error: ...`` and exit code 2; Ctrl-C into
+  "interrupted" and 130; anything else is a bug: its traceback and exit code 1.
+  ``--debug`` shows the traceback of a user error too.
+- **Config:** ``--config FILE.toml`` sets any option that is not a path, a positional or a
+  repeatable option (tools/config_file.py); flags on the command line override it.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import traceback
+from collections.abc import Callable
+from importlib import metadata
 from pathlib import Path
 
 from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
+from hulltrack.tools import logs, progress
+from hulltrack.tools.config_file import command_defaults, load_config
 from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
 from hulltrack.tools.subjects import SUBJECTS
+
+__all__ = ["build_parser", "guarded", "int_list", "main", "natural", "positive_float",
+           "positive_int", "subcommands"]
+
+EPILOG = """\
+conventions:
+  --out        what the command makes: the capture (synth), the bank (train), the track
+               file (track), the folder everything goes under (experiment, demo)
+  --rrd FILE   a rerun recording (open it with: rerun FILE); demo records into its --out
+  --config F   a TOML file of settings kept constant (voxel, particles, feature, ...);
+               flags on the command line override it
+  output       results on stdout (paths written, evaluations, tables); messages and
+               progress on stderr (-q: warnings only, no progress bars; -v: debug)
+  exit codes   0 done, 2 a usage or input error (one line naming the file), 130
+               interrupted, 1 a bug (with its traceback)
+"""
+
+# the options every subcommand has; never read from a config file
+HOUSE = ("quiet", "verbose", "config", "debug", "help", "version")
+
+
+# --------------------------------------------------------------------------- value types
+def _typed(kind: tuple[type, ...]):
+    """Mark an argument type with the TOML value types a config file may give it."""
+    def mark(fn):
+        fn.config_types = kind
+        return fn
+    return mark
+
+
+@_typed((int,))
+def positive_int(text: str) -> int:
+    """An integer > 0."""
+    value = _int(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {value}")
+    return value
+
+
+@_typed((int,))
+def natural(text: str) -> int:
+    """An integer >= 0 (seeds, tolerances)."""
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+@_typed((int, float))
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+@_typed((str,))
+def int_list(text: str) -> list[int]:
+    """Comma-separated integers >= 0, e.g. ``2,4``."""
+    parts = [p.strip() for p in str(text).split(",")]
+    bad = [p for p in parts if not p.isdigit()]
+    if bad or not parts:
+        raise argparse.ArgumentTypeError(f"{bad[0] if bad else text!r} is not a number "
+                                         f"(give numbers separated by commas, e.g. 2,4)")
+    return [int(p) for p in parts]
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -27,6 +134,8 @@ def _size(text: str) -> tuple[int, int]:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, got {text!r}") from exc
+    if w <= 0 or h <= 0:
+        raise argparse.ArgumentTypeError(f"size must be positive, got {text!r}")
     return w, h
 
 
@@ -38,135 +147,269 @@ def _frames(text: str) -> slice:
         raise argparse.ArgumentTypeError(f"frames must be A:B, got {text!r}") from exc
 
 
+# --------------------------------------------------------------------------- the parser
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """The description and epilog as written; "(default: X)" after an option's help when it
+    has a default worth showing (not for flags, counts or None)."""
+
+    def __init__(self, prog: str, indent_increment: int = 2, max_help_position: int = 30,
+                 width: int | None = None) -> None:
+        super().__init__(prog, indent_increment, max_help_position, width)
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("%(default)" in text or any(action.default is v for v in (None, False,
+                                                                      argparse.SUPPRESS))
+                or isinstance(action, (argparse._StoreTrueAction, argparse._CountAction))
+                or (not action.option_strings and action.nargs not in ("?", "*"))):
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    """A usage error is one line, like every other error of the tool."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _version() -> str:
+    try:
+        return metadata.version("hulltrack")
+    except metadata.PackageNotFoundError:  # run from a tree that is not installed
+        return "unknown (not installed)"
+
+
+def _common() -> argparse.ArgumentParser:
+    """The options of every subcommand (module docstring)."""
+    c = _Parser(add_help=False)
+    g = c.add_argument_group("every command")
+    g.add_argument("-q", "--quiet", action="count", default=0,
+                   help="warnings and errors only on stderr, and no progress bars (results "
+                        "still go to stdout)")
+    g.add_argument("-v", "--verbose", action="count", default=0, help="debug messages too")
+    g.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="settings kept constant (voxel, particles, feature, ...); flags on "
+                        "the command line override it")
+    g.add_argument("--debug", action="store_true",
+                   help="show the traceback of an input error too")
+    g.add_argument("--version", action="version", version=f"hulltrack {_version()}",
+                   help="print the version and exit")
+    return c
+
+
+def _command(sub, name: str, summary: str) -> argparse.ArgumentParser:
+    """A subcommand with the house options (module docstring)."""
+    return sub.add_parser(name, help=summary, description=summary, parents=[_common()],
+                          formatter_class=HelpFormatter)
+
+
 def _recon_args(p: argparse.ArgumentParser, of_bank: bool = False) -> None:
     """The reconstruction settings; ``of_bank``: for a command that uses the bank's own (the
     options then default to None, and a value given must equal the bank's)."""
     d = DEFAULT_RECON
-    note = "; default and only allowed value: the bank's" if of_bank else ""
+    note = " (default: the bank's; a value given must equal it)" if of_bank else ""
 
     def default(value):
         return None if of_bank else value
 
-    p.add_argument("--voxel", type=float, default=default(d.voxel),
-                   help=f"voxel edge in metres ({d.voxel}{note})")
-    p.add_argument("--backend", choices=BACKENDS, default=default(d.backend),
+    def hint(value) -> str:  # the default itself is shown by the formatter
+        return note
+
+    g = p.add_argument_group("reconstruction")
+    g.add_argument("--voxel", type=positive_float, default=default(d.voxel),
+                   help="voxel edge in metres" + hint(d.voxel))
+    g.add_argument("--backend", choices=BACKENDS, default=default(d.backend),
                    help="fast: vectorized centre-projection hull; open3d: "
-                        f"VoxelGrid.carve_silhouette ({d.backend}{note})")
-    p.add_argument("--tolerance", type=int, default=default(d.tolerance),
-                   help=f"a voxel survives when at most k views see it as background "
-                        f"({d.tolerance}{note})")
-    p.add_argument("--use-color", action="store_true", default=default(d.use_color),
-                   help=f"add the colour cue to background subtraction (off{note})")
+                        "VoxelGrid.carve_silhouette" + hint(d.backend))
+    g.add_argument("--tolerance", type=natural, default=default(d.tolerance),
+                   help="a voxel survives when at most k views see it as background"
+                        + hint(d.tolerance))
+    g.add_argument("--use-color", action=argparse.BooleanOptionalAction,
+                   default=default(d.use_color),
+                   help="the colour cue in background subtraction" + hint(d.use_color))
+
+
+def _volume_norm(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
+                   help="volume descriptor units: subject (heights, radii and counts in units "
+                        "of the capture's own subject) or metric (the paper's)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="hulltrack",
         description="3D human pose tracking in multi-camera studios with visual hulls, "
                     "multi-action GPDMs and a multi-model particle filter.",
-        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+        formatter_class=HelpFormatter, epilog=EPILOG)
+    ap.add_argument("--version", action="version", version=f"hulltrack {_version()}",
+                    help="print the version and exit")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    p = sub.add_parser("synth", help="render a synthetic studio capture of a motion")
+    p = _command(sub, "synth", "render a synthetic studio capture of a motion")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--bvh", type=Path, help="a BVH mocap file")
     src.add_argument("--amc", type=Path, help="an AMC mocap file (with --asf)")
     src.add_argument("--motion", help="procedural actions, comma-separated, e.g. walk,jog,walk")
     p.add_argument("--asf", type=Path, help="the ASF skeleton of --amc")
-    p.add_argument("--out", type=Path, required=True, help="capture directory to write")
-    p.add_argument("--cameras", type=int, default=8, help="cameras on the ring (8)")
-    p.add_argument("--size", type=_size, default=(1024, 768), help="image size WxH (1024x768)")
-    p.add_argument("--fps", type=float, default=30.0, help="capture frame rate (30)")
-    p.add_argument("--frames", type=_frames, help="frame range A:B of the motion")
-    p.add_argument("--frames-per-action", type=int, default=90,
-                   help="frames of each procedural action (90)")
+    p.add_argument("--out", type=Path, required=True, metavar="CAPTURE",
+                   help="the capture directory to write")
+    p.add_argument("--cameras", type=positive_int, default=8, help="cameras on the ring")
+    p.add_argument("--size", type=_size, default="1024x768", metavar="WxH", help="image size")
+    p.add_argument("--fps", type=positive_float, default=30.0, help="capture frame rate")
+    p.add_argument("--frames", type=_frames, metavar="A:B",
+                   help="frame range of the motion (default: all)")
+    p.add_argument("--frames-per-action", type=positive_int, default=90,
+                   help="frames of each procedural action")
     p.add_argument("--body", choices=tuple(SUBJECTS), default="training",
-                   help="procedural body proportions (training or test subject)")
+                   help="procedural body proportions (the training or the test subject)")
     p.add_argument("--placement", choices=("treadmill", "world"), default="treadmill",
-                   help="treadmill: horizontal translation and mean heading removed")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rrd", type=Path, help="write a rerun recording of the capture")
+                   help="treadmill: horizontal translation and mean heading removed; world: "
+                        "as the mocap moves")
+    p.add_argument("--seed", type=natural, default=0,
+                   help="seed of the procedural motion and the sensor noise")
+    p.add_argument("--rrd", type=Path, metavar="FILE", help="a rerun recording of the capture")
 
-    p = sub.add_parser("reconstruct", help="silhouettes and voxel visual hulls of a capture")
-    p.add_argument("capture", type=Path)
+    p = _command(sub, "reconstruct", "silhouettes and voxel visual hulls of a capture")
+    p.add_argument("capture", type=Path, help="the capture directory")
     _recon_args(p)
     p.add_argument("--skip-bad-frames", action="store_true",
                    help="skip frames whose views are missing or unreadable (listed at the end)")
     p.add_argument("--force", action="store_true", help="recompute even when cached")
-    p.add_argument("--rrd", type=Path)
+    p.add_argument("--rrd", type=Path, metavar="FILE",
+                   help="a rerun recording of the images, silhouettes and hulls")
 
-    p = sub.add_parser("describe", help="per-frame features of a capture")
-    p.add_argument("capture", type=Path)
-    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
-    p.add_argument("--camera", help="view of the shape contexts (first camera)")
-    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
-                   help="volume descriptor units: subject (heights, radii and counts in units of "
-                        "the capture's own subject) or metric (the paper's)")
+    p = _command(sub, "describe", "per-frame features of a capture")
+    p.add_argument("capture", type=Path, help="the capture directory")
+    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume",
+                   help="the feature type")
+    p.add_argument("--camera", help="the view of the shape contexts (default: the first camera)")
+    _volume_norm(p)
     _recon_args(p)
-    p.add_argument("--force", action="store_true")
-    p.add_argument("--rrd", type=Path)
+    p.add_argument("--force", action="store_true",
+                   help="recompute the features even when cached (not the hulls)")
+    p.add_argument("--rrd", type=Path, metavar="FILE",
+                   help="a rerun recording of the volume descriptors")
 
-    p = sub.add_parser("train", help="train a model bank from captures of actions")
+    p = _command(sub, "train", "train a model bank from captures of actions")
     p.add_argument("--action", action="append", required=True, metavar="NAME=CAPTURE",
-                   help="an action and a training capture of it; repeat for every action (and for "
-                        "several clips of one action)")
-    p.add_argument("--out", type=Path, required=True, help="bank directory")
-    p.add_argument("--kind", choices=registry.BANK_KINDS, default="independent")
-    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
+                   help="an action and a training capture of it; repeat for every action (and "
+                        "for several clips of one action)")
+    p.add_argument("--out", type=Path, required=True, metavar="BANK",
+                   help="the bank directory to write")
+    p.add_argument("--kind", choices=registry.BANK_KINDS, default="independent",
+                   help="independent: one GPDM per action joined by paths (M3-M5); unified: "
+                        "one GPDM of all (M1); topological (M2)")
+    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume",
+                   help="the feature type the bank learns")
     p.add_argument("--add", action="store_true",
                    help="add the --action(s) to the existing bank --out (trains only them)")
-    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
-                   help="volume descriptor units: subject (heights, radii and counts in units of "
-                        "the capture's own subject) or metric (the paper's)")
-    p.add_argument("--iters", type=int, default=None, help="L-BFGS iterations per model")
+    _volume_norm(p)
+    p.add_argument("--iters", type=positive_int, default=None,
+                   help="L-BFGS iterations per model (default: GPDMConfig's)")
     _recon_args(p)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rrd", type=Path)
+    p.add_argument("--seed", type=natural, default=0, help="seed of the GPDM training")
+    p.add_argument("--rrd", type=Path, metavar="FILE",
+                   help="a rerun recording of the latent spaces and the interpolated paths")
 
-    p = sub.add_parser("track", help="track the pose through a capture with a bank")
-    p.add_argument("capture", type=Path)
-    p.add_argument("--bank", type=Path, required=True)
-    p.add_argument("--method", choices=registry.METHODS, default="M5")
-    p.add_argument("--particles", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, help="track file (default: in the capture)")
+    p = _command(sub, "track", "track the pose through a capture with a bank")
+    p.add_argument("capture", type=Path, help="the capture directory")
+    p.add_argument("--bank", type=Path, required=True, help="the bank directory (train --out)")
+    p.add_argument("--method", choices=registry.METHODS, default="M5",
+                   help="the tracking method (M1, M2 need a unified / topological bank)")
+    p.add_argument("--particles", type=positive_int, default=500, help="particles of the filter")
+    p.add_argument("--seed", type=natural, default=0, help="seed of the particle filter")
+    p.add_argument("--out", type=Path, metavar="TRACK",
+                   help="the track file to write, with its .json sidecar (default: in the "
+                        "capture's derived/ folder; the path is printed)")
     _recon_args(p, of_bank=True)
-    p.add_argument("--rrd", type=Path)
+    p.add_argument("--rrd", type=Path, metavar="FILE",
+                   help="a rerun recording of the track (needs the capture's mocap)")
 
-    p = sub.add_parser("evaluate", help="errors of a track against the capture's mocap")
-    p.add_argument("track", type=Path)
-    p.add_argument("--json", action="store_true", help="end with one JSON object")
+    p = _command(sub, "evaluate", "errors of a track against the capture's mocap")
+    p.add_argument("track", type=Path, help="the track file (track --out)")
+    p.add_argument("--json", action="store_true",
+                   help="print the report as one JSON object on stdout (the summary goes to "
+                        "stderr)")
 
-    p = sub.add_parser("experiment", help="the paper's experiment (Tables 1, 2, Fig. 14)")
-    p.add_argument("--data", type=Path, default=None, help="shared data (../shared/data)")
-    p.add_argument("--out", type=Path, default=Path("experiment_out"))
+    p = _command(sub, "experiment", "the paper's experiment (Tables 1, 2, Fig. 14)")
+    p.add_argument("--data", type=Path, default=None,
+                   help="the shared data folder (default: ../shared/data beside the repository)")
+    p.add_argument("--out", type=Path, default=Path("experiment_out"), metavar="DIR",
+                   help="the folder of everything it makes (captures, banks, tracks, tables)")
     p.add_argument("--quick", action="store_true", help="fewer frames and particles")
-    p.add_argument("--sets", default=None, help="sets to run, e.g. 2,4 (default: all)")
+    p.add_argument("--sets", type=int_list, default=None, metavar="N,N",
+                   help="the sets to run, e.g. 2,4 (default: all)")
     p.add_argument("--protocol", choices=("paper", "loso", "both"), default="both",
                    help="training protocol: the paper's, leave-one-subject-out, or both")
-    p.add_argument("--jobs", type=int, default=2,
-                   help="worker processes (default 2: the 2 cores the time budget assumes)")
+    p.add_argument("--jobs", type=positive_int, default=2,
+                   help="worker processes (2: the cores the time budget assumes)")
 
-    p = sub.add_parser("demo", help="the whole pipeline on the built-in procedural studio")
-    p.add_argument("--out", type=Path, default=Path("demo_out"))
-    p.add_argument("--rrd", type=Path, default=Path("demo.rrd"))
-    p.add_argument("--size", type=_size, default=(512, 384))
-    p.add_argument("--particles", type=int, default=500)
-    p.add_argument("--seed", type=int, default=0)
+    p = _command(sub, "demo", "the whole pipeline on the built-in procedural studio")
+    p.add_argument("--out", type=Path, default=Path("demo_out"), metavar="DIR",
+                   help="the folder of everything it makes (captures, banks, tracks, "
+                        "results.json, the recording)")
+    p.add_argument("--rrd", type=Path, metavar="FILE",
+                   help="the rerun recording of the M5 track (default: DIR/demo.rrd)")
+    p.add_argument("--size", type=_size, default="512x384", metavar="WxH", help="image size")
+    p.add_argument("--particles", type=positive_int, default=500, help="particles of the filter")
+    p.add_argument("--seed", type=natural, default=0, help="seed of every stage")
     return ap
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    # imported once the arguments parse: the stages pull in torch, Open3D and rerun (seconds),
-    # which ``--help`` and a usage error need not wait for
-    from hulltrack.tools import commands
+def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """The subcommand parsers of ``parser``, by name."""
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            return dict(a.choices)
+    return {}
 
+
+# --------------------------------------------------------------------------- the boundary
+def guarded(command: str, body: Callable[[], int], debug: bool = False) -> int:
+    """Run ``body`` inside the error boundary (module docstring); returns the exit code."""
+    prefix = f"hulltrack {command}"
     try:
-        return int(commands.COMMANDS[args.command](args) or 0)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
-        print(f"hulltrack {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(body() or 0)
+    except KeyboardInterrupt:
+        sys.stderr.write(f"{prefix}: interrupted\n")
+        return 130
+    except Exception as exc:
+        from hulltrack.tools.io.errors import expected_errors, one_line
+
+        if isinstance(exc, expected_errors()):
+            if debug:
+                traceback.print_exc()
+            sys.stderr.write(f"{prefix}: error: {one_line(exc)}\n")
+            return 2
+        traceback.print_exc()
+        sys.stderr.write(f"{prefix}: internal error ({type(exc).__name__}): this is a bug, "
+                         "not a problem with your input; please report it with the traceback "
+                         "above\n")
+        return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    verbosity = args.verbose - args.quiet
+    logs.configure(verbosity)
+    progress.set_enabled(verbosity >= 0)
+
+    def body() -> int:
+        nonlocal args
+        if args.config is not None:  # its values become defaults: the command line wins
+            subs = subcommands(parser)
+            subs[args.command].set_defaults(**command_defaults(
+                load_config(args.config), args.config, args.command, subs, exclude=HOUSE))
+            args = parser.parse_args(argv)
+        # imported once the arguments parse: the stages pull in torch, Open3D and rerun
+        # (seconds), which ``--help`` and a usage error need not wait for
+        from hulltrack.tools import commands
+
+        return commands.COMMANDS[args.command](args)
+
+    return guarded(args.command, body, debug=args.debug)
 
 
 if __name__ == "__main__":

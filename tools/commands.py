@@ -1,12 +1,13 @@
 """The bodies of the ``hulltrack`` subcommands (the parser is tools/cli.py, which calls
-``COMMANDS[name](args)``); each reads its parsed arguments, calls the pipeline and prints."""
+``COMMANDS[name](args)`` inside its error boundary); each reads its parsed arguments, calls
+the pipeline, logs what it did and writes its result to stdout (``logs.result``: the path it
+wrote, the evaluation), as tools/cli.py's docstring says."""
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
-import sys
+import logging
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,10 +16,11 @@ import numpy as np
 from hulltrack.motion.mocap import load_mocap
 from hulltrack.motion.procedural import ACTIONS, procedural_sequence
 from hulltrack.recon.camera import ring_rig
-from hulltrack.tools import pipeline
+from hulltrack.tools import logs, pipeline
 from hulltrack.tools.demo import run_demo
 from hulltrack.tools.experiment import run_experiment
 from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.io.errors import UserError, reading
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.recordings import log_capture
@@ -26,6 +28,8 @@ from hulltrack.tools.studio.synth import synthesize_capture
 from hulltrack.tools.subjects import body_params
 
 __all__ = ["COMMANDS"]
+
+log = logging.getLogger(__name__)
 
 _RECON_OPTIONS = ("voxel", "backend", "tolerance", "use_color")
 
@@ -43,22 +47,25 @@ def _recon_asked(args: argparse.Namespace) -> dict:
 def _motion_from_args(args: argparse.Namespace):
     """The Motion a ``synth`` call asks for: a mocap file or procedural actions."""
     if args.bvh is not None:
-        motion = load_mocap(args.bvh, fps=args.fps)
+        with reading(args.bvh):
+            motion = load_mocap(args.bvh, fps=args.fps)
     elif args.amc is not None:
         if args.asf is None:
-            raise ValueError("--amc needs --asf (the skeleton file)")
-        motion = load_mocap(args.amc, asf=args.asf, fps=args.fps)
+            raise UserError("--amc needs --asf (the skeleton file)")
+        with reading(args.amc):
+            motion = load_mocap(args.amc, asf=args.asf, fps=args.fps)
     else:
         actions = [a.strip() for a in args.motion.split(",") if a.strip()]
         unknown = [a for a in actions if a not in ACTIONS]
-        if unknown:
-            raise ValueError(f"unknown procedural action(s) {unknown}; known: {list(ACTIONS)}")
+        if unknown or not actions:
+            raise UserError(f"--motion: unknown procedural action(s) {unknown or actions}; "
+                            f"known: {', '.join(ACTIONS)}")
         motion = procedural_sequence([(a, args.frames_per_action) for a in actions],
                                      fps=args.fps, body=body_params(args.body), seed=args.seed)
     if args.frames is not None:
         start, stop, _ = args.frames.indices(len(motion))
         if stop <= start:
-            raise ValueError(f"--frames selects no frame of the {len(motion)}-frame motion")
+            raise UserError(f"--frames selects no frame of the {len(motion)}-frame motion")
         motion = motion.slice(start, stop)
     return motion
 
@@ -70,9 +77,10 @@ def cmd_synth(args: argparse.Namespace) -> int:
                              seed=args.seed, placement=args.placement)
     if args.rrd is not None:
         log_capture(Capture.open(out), args.rrd)
-        print(f"wrote {args.rrd}")
-    print(f"wrote capture {out}: {len(motion)} frames, {len(cameras)} cameras at "
-          f"{args.size[0]}x{args.size[1]}")
+        log.info("wrote %s (open it with: rerun %s)", args.rrd, args.rrd)
+    log.info("wrote capture %s: %d frames, %d cameras at %dx%d", out, len(motion), len(cameras),
+             *args.size)
+    logs.result(str(out))
     return 0
 
 
@@ -81,14 +89,15 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
     hulls = pipeline.reconstruct(cap, _recon_settings(args), rrd=args.rrd,
                                  skip_bad_frames=args.skip_bad_frames, force=args.force)
     counts = np.array([len(b) for b in hulls.body])
-    print(f"{len(hulls)} hulls, voxel {hulls.voxel * 1000:.0f} mm, grid {hulls.shape}; "
-          f"occupied voxels per frame: median {int(np.median(counts)) if len(counts) else 0}")
+    log.info("%d hulls, voxel %.0f mm, grid %s; occupied voxels per frame: median %d",
+             len(hulls), hulls.voxel * 1000, hulls.shape,
+             int(np.median(counts)) if len(counts) else 0)
     if hulls.bad_frames:
-        print(f"skipped {len(hulls.bad_frames)} bad frame(s):")
+        log.warning("skipped %d bad frame(s):", len(hulls.bad_frames))
         for i, msg in sorted(hulls.bad_frames.items()):
-            print(f"  frame {i}: {msg}")
+            log.warning("  frame %d: %s", i, msg)
     if args.rrd:
-        print(f"wrote {args.rrd} (open it with: rerun {args.rrd})")
+        log.info("wrote %s (open it with: rerun %s)", args.rrd, args.rrd)
     return 0
 
 
@@ -98,25 +107,35 @@ def cmd_describe(args: argparse.Namespace) -> int:
                               camera=args.camera, rrd=args.rrd, force=args.force,
                               volume_norm=args.volume_norm)
     shape = fs.values.shape if fs.values is not None else fs.contexts.shape
-    print(f"{args.feature} features of {cap.n_frames} frames: {shape}")
+    log.info("%s features of %d frames: %s", args.feature, cap.n_frames, shape)
+    if args.rrd:
+        log.info("wrote %s (open it with: rerun %s)", args.rrd, args.rrd)
     return 0
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     actions: dict[str, list[Path]] = {}
     for spec in args.action:
-        if "=" not in spec:
-            raise ValueError(f"--action takes NAME=CAPTURE, got {spec!r}")
-        name, path = spec.split("=", 1)
+        name, eq, path = spec.partition("=")
+        if not (eq and name and path):
+            raise UserError(f"--action takes NAME=CAPTURE, got {spec!r}")
         actions.setdefault(name, []).append(Path(path))  # repeated: one capture per clip
     bank = pipeline.train(actions, args.out, kind=args.kind, feature=args.feature,
                           recon=_recon_settings(args), add=args.add, iters=args.iters,
                           seed=args.seed, rrd=args.rrd, volume_norm=args.volume_norm)
-    print(f"wrote bank {args.out}: {bank.kind}, {bank.feature_type}, actions {list(bank.actions)}")
+    log.info("wrote bank %s: %s, %s, actions %s", args.out, bank.kind, bank.feature_type,
+             list(bank.actions))
+    if args.rrd:
+        log.info("wrote %s (open it with: rerun %s)", args.rrd, args.rrd)
+    logs.result(str(args.out))
     return 0
 
 
 def cmd_track(args: argparse.Namespace) -> int:
+    if args.rrd is not None and Capture.open(args.capture).motion() is None:
+        # refused before tracking, not after it (the recording draws the errors to mocap)
+        raise UserError(f"{args.capture}: --rrd needs the capture's mocap ground truth "
+                        "(mocap/motion.npz)")
     out = args.out or pipeline.default_track_path(args.capture, args.bank, args.method,
                                                   args.particles, args.seed)
     result = pipeline.track(args.capture, args.bank, method=args.method,
@@ -124,35 +143,42 @@ def cmd_track(args: argparse.Namespace) -> int:
                             recon=_recon_asked(args) or None, out=out, rrd=args.rrd)
     note = pipeline.respread_message(result)
     if note:
-        print(note)
-    print(f"wrote track {out}")
+        log.info(note)
+    log.info("wrote track %s", out)
+    if args.rrd:
+        log.info("wrote %s (open it with: rerun %s)", args.rrd, args.rrd)
+    logs.result(str(out))
     return 0
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
     report = pipeline.evaluate(args.track)
-    # with --json, stdout holds exactly the one JSON object (for scripts); the summary for a
-    # person goes to stderr then
-    say = functools.partial(print, file=sys.stderr if args.json else sys.stdout)
-    say(f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames")
-    for action, rms in report.get("per_action_rms_mm", {}).items():
-        say(f"  {action:>16}: {rms:.1f} mm")
+    lines = [f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames"]
+    lines += [f"  {action:>16}: {rms:.1f} mm"
+              for action, rms in report.get("per_action_rms_mm", {}).items()]
     if report.get("selection_accuracy") is not None:
-        say(f"selected model = true action on {100 * report['selection_accuracy']:.1f}% of frames")
+        lines.append(f"selected model = true action on "
+                     f"{100 * report['selection_accuracy']:.1f}% of frames")
     if args.json:
-        print(json.dumps(to_jsonable(report), allow_nan=False))
+        # stdout holds exactly the one JSON object (for scripts); the summary is a message
+        for line in lines:
+            log.info(line)
+        logs.result(json.dumps(to_jsonable(report), allow_nan=False))
+    else:
+        logs.result("\n".join(lines))
     return 0
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    run_experiment(data=args.data, out=args.out, quick=args.quick,
-                   sets=None if args.sets is None else [int(s) for s in args.sets.split(",")],
+    run_experiment(data=args.data, out=args.out, quick=args.quick, sets=args.sets,
                    protocol=args.protocol, jobs=args.jobs)
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    run_demo(out=args.out, rrd=args.rrd, size=args.size, particles=args.particles, seed=args.seed)
+    # everything the demo makes goes under --out, the recording too unless --rrd says
+    run_demo(out=args.out, rrd=args.rrd if args.rrd is not None else args.out / "demo.rrd",
+             size=args.size, particles=args.particles, seed=args.seed)
     return 0
 
 

@@ -7,6 +7,7 @@ RMS table and write one rerun recording of the test sequence.
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -15,11 +16,14 @@ import numpy as np
 from hulltrack.motion.procedural import procedural_sequence
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND
 from hulltrack.recon.camera import ring_rig
+from hulltrack.tools import logs
 from hulltrack.tools.io.jsonio import write_json
 from hulltrack.tools.pipeline import evaluate, respread_message, track, train
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.studio.synth import synthesize_capture
 from hulltrack.tools.subjects import body_params
+
+log = logging.getLogger(__name__)
 
 
 def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
@@ -63,20 +67,19 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
                                 if m != method])
         note = respread_message(result)
         if note:
-            print(note)
+            log.info(note)
         results[method] = evaluate(result, test)
     table = format_table(results)
-    print()
-    print(table)
+    logs.result(table)
     summary = {"seconds": time.perf_counter() - t0, "size": list(size), "particles": particles,
                "methods": {m: {k: r[k] for k in ("rms_mm", "selection_accuracy",
                                                  "selection_accuracy_away")}
                            for m, r in results.items()}}
     write_json(out / "results.json", summary)
-    print(f"\nwrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
+    log.info(f"wrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
     if rrd is not None:
-        print(f"wrote the recording {rrd}: open it with `rerun {rrd}` (or .venv/bin/rerun {rrd})")
-    print(f"demo took {summary['seconds']:.0f} s")
+        log.info(f"wrote the recording {rrd}: open it with `rerun {rrd}` (or .venv/bin/rerun {rrd})")
+    log.info(f"demo took {summary['seconds']:.0f} s")
     return summary
 
 

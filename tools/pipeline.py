@@ -33,6 +33,7 @@ from hulltrack.recon.hull import Grid
 from hulltrack.tools import cache
 from hulltrack.tools.io.bank_file import load_bank, save_bank
 from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.features import FeatureSet, load_features, save_features
 from hulltrack.tools.io.hulls import HullSet, load_hulls, save_hulls
 from hulltrack.tools.io.jsonio import read_json, write_json
@@ -178,12 +179,12 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
     issue 11 §2) or "metric" (the paper's descriptor).
     """
     if volume_norm not in VOLUME_NORMS:
-        raise ValueError(f"unknown volume normalization {volume_norm!r}; one of {VOLUME_NORMS}")
+        raise UserError(f"unknown volume normalization {volume_norm!r}; one of {VOLUME_NORMS}")
     if feature not in registry.FEATURE_TYPES:
-        raise ValueError(f"unknown feature {feature!r}; choose one of {registry.FEATURE_TYPES}")
+        raise UserError(f"unknown feature {feature!r}; choose one of {registry.FEATURE_TYPES}")
     camera = camera or cap.cameras[0].name
     if camera not in cap.camera_names:
-        raise ValueError(f"{cap.root}: no camera {camera!r} (cameras: {cap.camera_names})")
+        raise UserError(f"{cap.root}: no camera {camera!r} (cameras: {cap.camera_names})")
     hull_where, hulls = _reconstruct(cap, recon, None, skip_bad_frames, progress, False)
     where = feature_entry(cap, hull_where, feature, camera, volume_norm)
 
@@ -213,7 +214,7 @@ def _training_action(name: str, captures: Sequence[Path], recon: ReconSettings, 
         cap = Capture.open(capture)
         motion = cap.motion()
         if motion is None:
-            raise ValueError(f"{capture}: action {name!r} has no mocap ground truth "
+            raise UserError(f"{capture}: action {name!r} has no mocap ground truth "
                              "(mocap/motion.npz); a training capture needs it")
         fs, hulls = describe(cap, recon, feature=feature, camera=camera, progress=progress,
                              volume_norm=volume_norm)
@@ -253,7 +254,7 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
     bank's.
     """
     if kind not in registry.BANK_KINDS:
-        raise ValueError(f"unknown bank kind {kind!r}; one of {registry.BANK_KINDS}")
+        raise UserError(f"unknown bank kind {kind!r}; one of {registry.BANK_KINDS}")
     bank = load_bank(out, expect_feature_type=feature) if add else None
     if bank is not None:
         recon = _bank_recon(bank) or recon
@@ -261,7 +262,7 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
         volume_norm = bank_volume_norm(bank)
         clash = sorted(set(actions) & set(bank.actions))
         if clash:
-            raise ValueError(f"{out}: the bank already has action(s) {clash}")
+            raise UserError(f"{out}: the bank already has action(s) {clash}")
     codebook = Codebook.from_dict(bank.codebook) if bank is not None and bank.codebook else None
 
     def load(name: str, captures) -> TrainingAction:
@@ -315,14 +316,14 @@ def _track_recon(bank, bank_dir: Path,
     asked = asdict(requested) if isinstance(requested, ReconSettings) else dict(requested)
     unknown = sorted(set(asked) - {f.name for f in fields(ReconSettings)})
     if unknown:
-        raise ValueError(f"unknown reconstruction setting(s) {unknown}")
+        raise UserError(f"unknown reconstruction setting(s) {unknown}")
     if own is None:  # a bank that does not say: the caller's settings are all there is
         return replace(DEFAULT_RECON, **asked)
     differ = {k: v for k, v in asked.items() if v != getattr(own, k)}
     if differ:
         have = ", ".join(f"{k} {getattr(own, k)!r}" for k in differ)
         got = ", ".join(f"{k} {v!r}" for k, v in differ.items())
-        raise ValueError(f"{bank_dir}: the bank was trained on features made with {have}; "
+        raise UserError(f"{bank_dir}: the bank was trained on features made with {have}; "
                          f"track uses the bank's reconstruction settings, not {got}")
     return own
 
@@ -367,12 +368,12 @@ def _load_compared(paths: Sequence[Path]) -> list[TrackResult]:
 def _oracle_models(cap: Capture, bank) -> np.ndarray:
     """(T,) the model of each frame's true action (-1 where the bank has no such model)."""
     if bank.kind != "independent":
-        raise ValueError("the oracle-selection track needs an independent bank (one model per "
+        raise UserError("the oracle-selection track needs an independent bank (one model per "
                          f"action), this one is {bank.kind!r}")
     motion = cap.motion()
     labels = cap.labels or (motion.labels if motion is not None else None)
     if not labels:
-        raise ValueError(f"{cap.root}: the oracle-selection track needs per-frame action labels "
+        raise UserError(f"{cap.root}: the oracle-selection track needs per-frame action labels "
                          "(capture.json 'labels' or the mocap's)")
     index = {m.name: k for k, m in enumerate(bank.models)}
     return np.array([index.get(a, -1) for a in labels], dtype=np.int64)
@@ -395,12 +396,12 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     frame whose action has no model in the bank is tracked as the method does).
     """
     if method not in registry.METHODS:
-        raise ValueError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
+        raise UserError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
     cap = Capture.open(capture)
     bank = load_bank(bank_dir)
     need = registry.METHOD_BANK_KIND[method]
     if bank.kind != need:
-        raise ValueError(f"{bank_dir}: method {method} needs a {need!r} bank, this one is "
+        raise UserError(f"{bank_dir}: method {method} needs a {need!r} bank, this one is "
                          f"{bank.kind!r} (hulltrack train --kind {need})")
     recon = _track_recon(bank, Path(bank_dir), recon)
     raw, hulls = capture_features(cap, bank, recon, progress)
@@ -450,16 +451,21 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None) -
         result, name = track, None
     else:
         path = Path(track)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such track file")
         meta_path = path.with_suffix(".json")
         if not meta_path.exists():
             raise FileNotFoundError(f"{meta_path}: the track's sidecar (capture, bank) is missing")
         meta = read_json(meta_path, "track sidecar")
         result, name = load_track(path), str(path)
-        capture = meta["capture"] if capture is None else capture
+        if capture is None:
+            if not isinstance(meta, dict) or not isinstance(meta.get("capture"), str):
+                raise UserError(f"{meta_path}: the track sidecar has no 'capture' path")
+            capture = meta["capture"]
     cap = capture if isinstance(capture, Capture) else Capture.open(capture)
     truth = cap.motion()
     if truth is None:
-        raise ValueError(f"{cap.root}: no mocap ground truth (mocap/motion.npz) to evaluate against")
+        raise UserError(f"{cap.root}: no mocap ground truth (mocap/motion.npz) to evaluate against")
     err = pose_error(truth.skeleton, result.poses, truth.poses)
     report = {"track": name, "method": result.method, "frames": result.n_frames,
               "rms_mm": float(err.rms_mm), "per_frame_mm": err.per_frame_mm.tolist(),

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from hulltrack.tools.io.errors import UserError
+
 __all__ = ["BACKENDS", "DEFAULT_RECON", "ReconSettings"]
 
 BACKENDS = ("fast", "open3d")
@@ -34,13 +36,13 @@ class ReconSettings:
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
-            raise ValueError(f"unknown reconstruction backend {self.backend!r}; one of {BACKENDS}")
+            raise UserError(f"unknown reconstruction backend {self.backend!r}; one of {BACKENDS}")
         if self.backend == "open3d" and self.tolerance:
             # Open3D's carve_silhouette keeps a voxel only where every view agrees
-            raise ValueError("the open3d backend has no tolerance: use --backend fast for "
+            raise UserError("the open3d backend has no tolerance: use --backend fast for "
                              f"--tolerance {self.tolerance}")
         if self.tolerance < 0 or not self.voxel > 0:
-            raise ValueError(f"reconstruction needs a voxel > 0 and a tolerance >= 0, got "
+            raise UserError(f"reconstruction needs a voxel > 0 and a tolerance >= 0, got "
                              f"voxel {self.voxel}, tolerance {self.tolerance}")
 
 

@@ -20,6 +20,7 @@ from hulltrack.motion.bank import ActionData
 from hulltrack.motion.paths import world_path_joints
 from hulltrack.motion.skeleton import BONES, Motion
 from hulltrack.recon.camera import Camera
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.features import FeatureSet
 from hulltrack.tools.io.hulls import HullSet
 from hulltrack.tools.stages import hull_scale
@@ -69,7 +70,7 @@ def join_clips(name: str, parts: Sequence[tuple[Sequence[Camera], Motion, Featur
     cams0, m0, fs0, h0 = parts[0]
     for (cams, *_), w in zip(parts[1:], where[1:]):
         if [c.name for c in cams] != [c.name for c in cams0]:
-            raise ValueError(f"{w}: cameras {[c.name for c in cams]} differ from {where[0]}'s")
+            raise UserError(f"{w}: cameras {[c.name for c in cams]} differ from {where[0]}'s")
     by_name = {c.name: c for c in cams0}
     camera = by_name[fs0.camera] if fs0.camera else cams0[0]
     if len(parts) == 1:

@@ -18,6 +18,7 @@ set, first every capture, then every bank, then every track and floor.
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,6 +28,7 @@ import numpy as np
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
 from hulltrack.motion.skeleton import Motion
 from hulltrack.motion.threads import torch_threads
+from hulltrack.tools import logs
 from hulltrack.tools.experiment.floors import model_floor_mm, nearest_pose_mm, scored_frames
 from hulltrack.tools.experiment.jobs import Workers
 from hulltrack.tools.experiment.plot import Figure14, plot_budget, plot_figure14
@@ -59,10 +61,13 @@ from hulltrack.tools.experiment.sets import (
 from hulltrack.tools.experiment.sources import MotionSource
 from hulltrack.tools.io.bank_file import load_bank
 from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
 
 __all__ = ["DEFAULT_DATA", "run_experiment"]
+
+log = logging.getLogger(__name__)
 
 DEFAULT_DATA = REPO.parent / "shared" / "data"
 """The shared data folder beside the repository (../shared/data)."""
@@ -249,8 +254,8 @@ def _train_banks(run: _Run, s: ExperimentSet, groups: list[_Group],
             calls.append((run.ctx, train_caps[g.training],
                           run.bank_dir(s.number, g.training, g.feature, kind), kind, g.feature))
             where.append((g, kind))
-    print(f"set {s.number}: training {len(calls)} banks "
-          f"({', '.join(dict.fromkeys(f'{g.protocol} {g.feature}' for g in groups))})")
+    log.info("set %d: training %d banks (%s)", s.number, len(calls),
+             ", ".join(dict.fromkeys(f"{g.protocol} {g.feature}" for g in groups)))
     times: dict[_Group, dict[str, dict]] = {}
     for (g, kind), t in zip(where, run.workers.map(_train, calls)):
         times.setdefault(g, {})[kind] = t
@@ -338,7 +343,8 @@ def _run_set(run: _Run, s: ExperimentSet, want_figure: bool
     by_protocol = {p: group_by_training(s, make_protocol(p, run.loso)) for p in run.protocols}
     by_protocol = {p: g for p, g in by_protocol.items() if g}
     if not by_protocol:
-        print(f"set {n}: no test sequence of it is part of protocol(s) {list(run.protocols)}")
+        log.info("set %d: no test sequence of it is part of protocol(s) %s", n,
+                 list(run.protocols))
         return [], [], None, {}
     trainings = list(dict.fromkeys(t for g in by_protocol.values() for t in g))
     t0 = time.perf_counter()
@@ -373,7 +379,7 @@ def protocols_of(name: str) -> tuple[str, ...]:
     if name == "both":
         return PROTOCOLS
     if name not in PROTOCOLS:
-        raise ValueError(f"unknown protocol {name!r} (known: {', '.join(PROTOCOLS)}, both)")
+        raise UserError(f"unknown protocol {name!r} (known: {', '.join(PROTOCOLS)}, both)")
     return (name,)
 
 
@@ -403,7 +409,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     out = Path(out)
     protocols = protocols_of(protocol)
     if "loso" in protocols and spec.loso is None:
-        raise ValueError(f"{spec.path}: the loso protocol needs a [loso] table")
+        raise UserError(f"{spec.path}: the loso protocol needs a [loso] table")
     chosen = spec.choose_sets(sets, quick)
     all_sets = spec.sets_for(quick)
     loso = spec.loso_for(quick)
@@ -425,9 +431,9 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
                                             "placement": spec.studio.placement,
                                             "loso_features": list(run.features("loso"))},
             "timing": run.timing, "work": run.work}
-    print(f"experiment: sets {chosen}{' (quick)' if quick else ''}, protocols "
-          f"{list(protocols)}, features {list(settings.features)}, "
-          f"{settings.size[0]}x{settings.size[1]}, {settings.particles} particles -> {out}")
+    log.info(f"experiment: sets {chosen}{' (quick)' if quick else ''}, protocols "
+             f"{list(protocols)}, features {list(settings.features)}, "
+             f"{settings.size[0]}x{settings.size[1]}, {settings.particles} particles -> {out}")
     done: list[ExperimentSet] = []
     infos: list[SequenceInfo] = []
     records: list[Record] = []
@@ -453,9 +459,8 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     meta["seconds"] = time.perf_counter() - t_start
     meta["machine"]["load_end"] = load_average()
     write_results(results, out)
-    print()
-    print(format_markdown(to_jsonable(results)).split("## Set ")[0])
-    print(f"wrote {out / 'tables.md'}, {out / 'tables.json'}"
-          + (f", {out / 'figure14.png'}, {out / 'figure14.rrd'}" if figure else "")
-          + (f", {drawn}" if drawn else "") + f" in {meta['seconds']:.0f} s")
+    logs.result(format_markdown(to_jsonable(results)).split("## Set ")[0])
+    log.info(f"wrote {out / 'tables.md'}, {out / 'tables.json'}"
+             + (f", {out / 'figure14.png'}, {out / 'figure14.rrd'}" if figure else "")
+             + (f", {drawn}" if drawn else "") + f" in {meta['seconds']:.0f} s")
     return to_jsonable(results)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from hulltrack.motion.registry import FEATURE_TYPES, METHODS
+from hulltrack.tools.io.errors import UserError
 
 __all__ = ["SPEC_FILE", "Clip", "Crossfade", "ExperimentSet", "ExperimentSpec",
            "ExperimentSpecError", "Loso", "QuickRules", "Sequence", "Settings", "Studio",
@@ -25,7 +26,7 @@ SPEC_FILE = Path(__file__).with_name("sets.toml")
 T_KINDS = ("T1", "T2")
 
 
-class ExperimentSpecError(ValueError):
+class ExperimentSpecError(UserError):
     """An invalid experiment file; the message names the file and the key."""
 
 
@@ -296,9 +297,9 @@ class ExperimentSpec:
         unknown = sorted(set(sets) - set(self.sets))
         if unknown:
             have = ", ".join(map(str, sorted(self.sets)))
-            raise ValueError(f"unknown set(s) {unknown}: the experiment has sets {have}")
+            raise UserError(f"unknown set(s) {unknown}: the experiment has sets {have}")
         if not sets:
-            raise ValueError("no set to run")
+            raise UserError("no set to run")
         order = sorted(dict.fromkeys(sets), key=lambda n: (n != self.first_set, n))
         if quick:
             want = self.quick.sets or (self.first_set,)

@@ -9,6 +9,7 @@ from hulltrack.motion.crossfade import crossfade, phase_offset, transition_windo
 from hulltrack.motion.mocap import MocapDefectWarning, load_cmu35_walkjog, load_mocap
 from hulltrack.motion.skeleton import Motion
 from hulltrack.tools.experiment.sets import Clip, ExperimentSpec, Sequence, load_spec
+from hulltrack.tools.io.errors import UserError, reading
 
 __all__ = ["MotionSource"]
 
@@ -38,14 +39,18 @@ class MotionSource:
                 warnings.simplefilter("ignore", MocapDefectWarning)  # handled by the reader
                 if clip.mat_clip:
                     if clip.skeleton is None:
-                        raise ValueError(f"{self.data / clip.source}: clip {clip.mat_clip} "
+                        raise UserError(f"{self.data / clip.source}: clip {clip.mat_clip} "
                                          "has no skeleton file")
-                    got = load_cmu35_walkjog(self.data / clip.source, self.data / clip.skeleton,
-                                             fps=self.fps, clips=[clip.mat_clip])
+                    with reading(self.data / clip.source):
+                        got = load_cmu35_walkjog(self.data / clip.source,
+                                                 self.data / clip.skeleton, fps=self.fps,
+                                                 clips=[clip.mat_clip])
                     self._files[key] = got[clip.mat_clip]
                 else:
                     asf = self.data / clip.skeleton if clip.skeleton else None
-                    self._files[key] = load_mocap(self.data / clip.source, asf=asf, fps=self.fps)
+                    with reading(self.data / clip.source):
+                        self._files[key] = load_mocap(self.data / clip.source, asf=asf,
+                                                      fps=self.fps)
         return self._files[key]
 
     def clip(self, clip: Clip) -> Motion:
@@ -58,19 +63,19 @@ class MotionSource:
         full = self._full(clip)
         stop = len(full) if clip.stop is None else clip.stop
         if not (0 <= clip.start < stop <= len(full)):
-            raise ValueError(f"{self.data / clip.source}: window [{clip.start}, {clip.stop}) "
+            raise UserError(f"{self.data / clip.source}: window [{clip.start}, {clip.stop}) "
                              f"outside its {len(full)} frames at {self.fps:g} fps")
         if clip.max_frames is not None:
             stop = min(stop, clip.start + clip.max_frames)
         m = full.slice(clip.start, stop)
         if clip.action is None:
             if m.labels is None:
-                raise ValueError(f"{self.data / clip.source}: the clip keeps the data's labels, "
+                raise UserError(f"{self.data / clip.source}: the clip keeps the data's labels, "
                                  "but the file has no per-frame labels")
             return Motion(m.skeleton, m.poses, m.root, m.fps, clip.key, list(m.labels))
         other = sorted(set(m.labels or ()) - {clip.action})
         if other:
-            raise ValueError(f"{self.data / clip.source}: window [{clip.start}, {stop}) of action "
+            raise UserError(f"{self.data / clip.source}: window [{clip.start}, {stop}) of action "
                              f"{clip.action!r} holds frames labelled {', '.join(other)}")
         return Motion(m.skeleton, m.poses, m.root, m.fps, clip.key, [clip.action] * len(m))
 

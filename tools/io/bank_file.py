@@ -43,6 +43,7 @@ from hulltrack.motion.bank.records import SAMPLE_FIELDS, ModelBank
 from hulltrack.motion.gpdm import GPDM
 from hulltrack.motion.registry import BANK_KINDS, FEATURE_TYPES
 from hulltrack.tools.io.atomic import atomic_dir, write_bytes
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.gpdm_file import file_dict, gpdm_bytes, gpdm_from_bytes
 from hulltrack.tools.io.jsonio import JSONFileError, read_json, write_json
 
@@ -52,7 +53,7 @@ FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
 
-class BankFormatError(ValueError):
+class BankFormatError(UserError):
     """A bank folder that cannot be read as this version / feature type of bank."""
 
 
@@ -67,10 +68,10 @@ def save_bank(bank: ModelBank, directory: str | Path) -> Path:
     """
     d = Path(directory)
     if d.exists() and not d.is_dir():
-        raise ValueError(f"{d}: not a folder")
+        raise UserError(f"{d}: not a folder")
     manifest = d / MANIFEST
     if d.exists() and any(d.iterdir()) and not manifest.is_file():
-        raise ValueError(
+        raise UserError(
             f"{d}: folder is not empty and holds no {MANIFEST}; refusing to write a bank there"
         )
     state = bank.to_dict()

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from hulltrack.recon.camera import Camera
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.jsonio import write_json
 
 __all__ = [
@@ -43,7 +44,7 @@ __all__ = [
 FORMAT_VERSION = 1
 
 
-class CalibrationError(ValueError):
+class CalibrationError(UserError):
     """A calibration file that cannot be read; the message names the file (and camera)."""
 
 

@@ -36,6 +36,7 @@ from hulltrack.motion.skeleton import Motion
 from hulltrack.recon.camera import Camera
 from hulltrack.tools.io.atomic import temp_name
 from hulltrack.tools.io.calibration import load_calibration, save_calibration
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.jsonio import canonical, to_jsonable, write_json
 from hulltrack.tools.io.motion_file import load_motion, save_motion
 
@@ -45,7 +46,7 @@ _CODECS = {".avi": "FFV1", ".mkv": "FFV1", ".mp4": "mp4v"}  # FFV1 is lossless
 _STAGE = re.compile(r"^[A-Za-z0-9_.]+$")
 
 
-class CaptureError(ValueError):
+class CaptureError(UserError):
     """A capture directory that is missing something or disagrees with itself."""
 
 

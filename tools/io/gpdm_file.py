@@ -13,6 +13,7 @@ import torch
 
 from hulltrack.motion.gpdm import GPDM
 from hulltrack.tools.io.atomic import write_bytes
+from hulltrack.tools.io.errors import UserError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "GPDMFormatError", "file_dict", "gpdm_bytes",
            "gpdm_from_bytes", "load_gpdm", "save_gpdm"]
@@ -21,7 +22,7 @@ FORMAT = "hulltrack.gpdm"
 FORMAT_VERSION = 1
 
 
-class GPDMFormatError(ValueError):
+class GPDMFormatError(UserError):
     """A model file that is not a hulltrack GPDM of the supported format version."""
 
 

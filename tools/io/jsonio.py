@@ -17,11 +17,12 @@ from typing import Any
 import numpy as np
 
 from hulltrack.tools.io.atomic import write_text
+from hulltrack.tools.io.errors import UserError
 
 __all__ = ["JSONFileError", "canonical", "read_json", "to_jsonable", "write_json"]
 
 
-class JSONFileError(ValueError):
+class JSONFileError(UserError):
     """A JSON file that cannot be read; the message names the file."""
 
 

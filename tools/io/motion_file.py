@@ -14,6 +14,7 @@ import numpy as np
 
 from hulltrack.motion.skeleton import Motion
 from hulltrack.tools.io.atomic import save_npz
+from hulltrack.tools.io.errors import UserError
 
 __all__ = ["load_motion", "save_motion"]
 
@@ -37,7 +38,7 @@ def save_motion(motion: Motion, path: str | Path) -> Path:
 
 
 def load_motion(path: str | Path) -> Motion:
-    """Read a Motion written by ``save_motion``; ValueError naming the file for another file."""
+    """Read a Motion written by ``save_motion``; UserError naming the file for another file."""
     path = Path(path)
     try:
         with np.load(path) as z:
@@ -51,4 +52,4 @@ def load_motion(path: str | Path) -> Motion:
                 "labels": list(z["labels"]) if bool(z["has_labels"]) else None,
             })
     except (OSError, KeyError, ValueError) as exc:
-        raise ValueError(f"{path}: not a hulltrack motion file ({exc})") from exc
+        raise UserError(f"{path}: not a hulltrack motion file ({exc})") from exc

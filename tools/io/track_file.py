@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hulltrack.tools.io.atomic import save_npz
+from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tracker.result import TrackResult
 
@@ -31,7 +32,7 @@ _ARRAYS = ("poses", "latent_mean", "selected", "counts", "log_scores", "score_sh
 _PARTICLES = ("particles", "particle_model", "particle_logc")
 
 
-class TrackFormatError(ValueError):
+class TrackFormatError(UserError):
     """A file that cannot be read as a hulltrack track."""
 
 

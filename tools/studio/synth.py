@@ -13,11 +13,11 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from hulltrack.motion.skeleton import Motion, heading, remove_heading
 from hulltrack.recon.camera import Camera, ring_rig
 from hulltrack.tools.io.capture import CaptureWriter
+from hulltrack.tools.progress import iterate
 from hulltrack.tools.studio.body import BodyModel, BodyShape
 from hulltrack.tools.studio.render import StudioConfig, StudioRenderer
 
@@ -105,7 +105,7 @@ def synthesize_capture(
         noise whether captured alone or within a longer range, so same seed, same frames
     placement : "treadmill" (default) or "world", see ``place_motion``; the mean heading is
         taken over the captured frames
-    progress : show a tqdm progress bar
+    progress : show a progress bar (tools/progress.py)
     body_shape : girth and clothing of the subject's body (default ``BodyShape()``)
     studio : the studio, lights and sensor (default ``StudioConfig()``)
     video : None (PNG sequences) or ".avi" / ".mp4" (one video file per camera)
@@ -149,8 +149,7 @@ def synthesize_capture(
                                  metadata=meta) as writer:
         for cam in cams:
             writer.write_background(cam.name, renderer.background(cam.name))
-        for k in tqdm(range(len(placed)), desc=f"synth {out.name}", unit="frame",
-                      disable=not progress):
+        for k in iterate(range(len(placed)), f"synth {out.name}", enabled=progress):
             fr = renderer.render(body, placed.poses[k], placed.root[k], frame=span.start + k)
             writer.write_frame(k, fr.images)
             writer.write_true_silhouettes(k, fr.silhouettes)
