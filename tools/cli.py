@@ -374,7 +374,7 @@ def guarded(command: str, body: Callable[[], int], debug: bool = False) -> int:
     except KeyboardInterrupt:
         sys.stderr.write(f"{prefix}: interrupted\n")
         return 130
-    except Exception as exc:
+    except Exception as exc:  # noqa: BLE001 - the boundary: every error is reported, once
         from hulltrack.tools.io.errors import expected_errors, one_line
 
         if isinstance(exc, expected_errors()):

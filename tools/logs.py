@@ -8,7 +8,8 @@ with one format::
 
 ``-q`` shows warnings and errors only, ``-v`` debug records too. A Python user who does not
 configure logging sees warnings only (the standard library's default), and can attach their
-own handlers to ``hulltrack``.
+own handlers to ``hulltrack``. Python warnings are routed through the same handler
+(``py.warnings``).
 
 What a command *produces* for a script (the path it wrote, the evaluation, the tables) is not
 a log record: it goes to stdout through ``result``, also under ``-q``, so that
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import warnings
 
 __all__ = ["FORMAT", "LOGGER", "configure", "level_of", "result"]
 
@@ -55,6 +57,12 @@ class _StderrHandler(logging.StreamHandler):
             self.handleError(record)
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` as one ``py.warnings`` record (without the source line)."""
+    logging.getLogger("py.warnings").warning("%s: %s (%s:%s)", category.__name__, message,
+                                             filename, lineno)
+
+
 def level_of(verbosity: int) -> int:
     """The logging level of a verbosity (``-v`` count minus ``-q`` count): < 0 warnings,
     0 info, > 0 debug."""
@@ -66,16 +74,19 @@ def level_of(verbosity: int) -> int:
 def configure(verbosity: int = 0) -> logging.Logger:
     """Give the ``hulltrack`` logger its one stderr handler and the level of ``verbosity``
     (``level_of``); idempotent (a second call replaces the handler it made)."""
-    logger = logging.getLogger(LOGGER)
-    for h in list(logger.handlers):
-        if isinstance(h, _StderrHandler):
-            logger.removeHandler(h)
     handler = _StderrHandler()
     handler.setFormatter(logging.Formatter(FORMAT, DATE_FORMAT))
-    logger.addHandler(handler)
-    logger.setLevel(level_of(verbosity))
-    logger.propagate = False  # one line per record, also when the root logger has handlers
-    return logger
+    # Python warnings (a mocap file's defects, say) in the same format, one line each
+    warnings.showwarning = _show_warning
+    for name in (LOGGER, "py.warnings"):
+        logger = logging.getLogger(name)
+        for h in list(logger.handlers):
+            if isinstance(h, _StderrHandler):
+                logger.removeHandler(h)
+        logger.addHandler(handler)
+        logger.setLevel(level_of(verbosity))
+        logger.propagate = False  # one line per record, also when the root logger has handlers
+    return logging.getLogger(LOGGER)
 
 
 def result(text: str = "") -> None:
