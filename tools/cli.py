@@ -343,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", choices=("paper", "loso", "both"), default="both",
                    help="training protocol: the paper's, leave-one-subject-out, or both")
     p.add_argument("--jobs", type=positive_int, default=2,
-                   help="worker processes (2: the cores the time budget assumes)")
+                   help="worker processes (the time budget assumes 2 cores)")
 
     p = _command(sub, "demo", "the whole pipeline on the built-in procedural studio")
     p.add_argument("--out", type=Path, default=Path("demo_out"), metavar="DIR",

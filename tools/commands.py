@@ -71,6 +71,9 @@ def _motion_from_args(args: argparse.Namespace):
 
 
 def cmd_synth(args: argparse.Namespace) -> int:
+    if args.out.exists():  # refused before rendering, in the CLI's words
+        raise UserError(f"{args.out}: exists; synth writes a new capture (remove it or choose "
+                        "another --out)")
     motion = _motion_from_args(args)
     cameras = ring_rig(n=args.cameras, size=args.size)
     out = synthesize_capture(motion, args.out, cameras=cameras, size=args.size, fps=args.fps,

@@ -279,3 +279,12 @@ def test_demo_records_under_its_out_folder(tmp_path, monkeypatch):
     assert got["rrd"] == tmp_path / "d" / "demo.rrd"
     assert main(["demo", "--out", str(tmp_path / "d"), "--rrd", str(tmp_path / "x.rrd")]) == 0
     assert got["rrd"] == tmp_path / "x.rrd"
+
+
+def test_synth_onto_an_existing_capture_is_refused_before_rendering(tiny, capsys):
+    root, _ = tiny
+    before = sorted(p.name for p in (root / "walk").iterdir())
+    code, out, err = _run(capsys, ["synth", "--motion", "walk", "--out", str(root / "walk")])
+    assert code == 2 and out == "" and ONE_ERROR_LINE.match(err)
+    assert f"{root / 'walk'}: exists" in err and "overwrite=" not in err
+    assert sorted(p.name for p in (root / "walk").iterdir()) == before
