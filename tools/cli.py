@@ -31,7 +31,9 @@ This module is the parser and the error boundary; the bodies are ``tools/command
   boundary in ``main`` (``guarded``) turns it, an ``OSError`` or a library's read error
   (``expected_errors``) into ``hulltrack CMD: error: ...`` and exit code 2; Ctrl-C into
   "interrupted" and 130; anything else is a bug: its traceback and exit code 1.
-  ``--debug`` shows the traceback of a user error too.
+  ``--debug`` shows the traceback of a user error too. A command that goes on after a
+  failure (a batch over captures) reports it the same way: ``one_line(exc)`` when
+  ``isinstance(exc, expected_errors())``, else the traceback.
 - **Config:** ``--config FILE.toml`` sets any option that is not a path, a positional or a
   repeatable option (tools/config_file.py); flags on the command line override it.
 """

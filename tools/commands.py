@@ -123,6 +123,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         if not (eq and name and path):
             raise UserError(f"--action takes NAME=CAPTURE, got {spec!r}")
         actions.setdefault(name, []).append(Path(path))  # repeated: one capture per clip
+    for paths in actions.values():  # every capture opens before the first one is worked on
+        for path in paths:
+            Capture.open(path)
     bank = pipeline.train(actions, args.out, kind=args.kind, feature=args.feature,
                           recon=_recon_settings(args), add=args.add, iters=args.iters,
                           seed=args.seed, rrd=args.rrd, volume_norm=args.volume_norm)

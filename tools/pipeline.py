@@ -147,7 +147,8 @@ def _reconstruct(cap: Capture, settings: ReconSettings, rrd: Path | None, skip_b
 
     stage = cache.Stage("hulls.npz", compute, lambda frames: collect_hulls(frames, grid),
                         replay_hulls, save_hulls, load_hulls)
-    observers: list[Observer] = [ProgressBar("reconstruct", enabled=progress)]
+    observers: list[Observer] = [ProgressBar(f"reconstruct {Path(cap.root).name}",
+                                             enabled=progress)]
     if rrd is not None:
         observers.append(ReconstructRecording(rrd, cap, grid, silhouettes))
     return where, cache.run(where, stage, observers, total=cap.n_frames, force=force)
@@ -198,7 +199,8 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
     stage = cache.Stage("features.npz", compute,
                         lambda frames: collect_features(feature, frames, camera),
                         replay_features, save_features, load_features)
-    observers: list[Observer] = [ProgressBar("describe", enabled=progress)]
+    observers: list[Observer] = [ProgressBar(f"describe {Path(cap.root).name}",
+                                             enabled=progress)]
     if rrd is not None:
         observers.append(DescribeRecording(rrd, cap))
     return cache.run(where, stage, observers, total=len(hulls), force=force), hulls

@@ -5,8 +5,8 @@ Every bar of tools/ is made here (``bar``, ``iterate``, ``ProgressBar``, ``train
 - stderr is a terminal: a tqdm bar;
 - stderr is not a terminal (a log file, a pipe, a batch job): no bar, but an INFO record of
   the ``hulltrack.tools.progress`` logger at most every ``INTERVAL_S`` seconds per bar
-  ("track M5: 120/180 frame (67%), 4.1 frame/s, 29 s"), and one closing record for a bar
-  that wrote any;
+  ("track M5: 120/180 frame (67%), 4.1 frame/s, 29 s"), and a closing record with the final
+  count for a bar that wrote any;
 - off (``set_enabled(False)``, which ``-q`` calls, or ``enabled=False`` for one bar): nothing.
 
 ``ProgressBar`` observes a stage's frames; ``training_bars`` is the bank's progress hook (one

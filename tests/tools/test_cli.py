@@ -288,3 +288,12 @@ def test_synth_onto_an_existing_capture_is_refused_before_rendering(tiny, capsys
     assert code == 2 and out == "" and ONE_ERROR_LINE.match(err)
     assert f"{root / 'walk'}: exists" in err and "overwrite=" not in err
     assert sorted(p.name for p in (root / "walk").iterdir()) == before
+
+
+def test_train_opens_every_capture_before_working_on_any(tiny, tmp_path, capsys):
+    root, _ = tiny
+    missing = tmp_path / "no_capture"
+    code, out, err = _run(capsys, ["train", "--action", f"walk={root / 'walk'}", "--action",
+                                   f"jog={missing}", "--out", str(tmp_path / "bank")])
+    assert code == 2 and out == "" and ONE_ERROR_LINE.match(err) and str(missing) in err
+    assert not (tmp_path / "bank").exists()
