@@ -184,53 +184,59 @@ def _read_opencv(path: Path, name: str, units_scale: float, image_size) -> Camer
     if not fs.isOpened():
         raise CalibrationError(f"{path}: cannot open as OpenCV FileStorage (XML/YAML)")
     try:
-        where = f"{path} (camera {name!r})"
-        found = _node_array(fs, _K_KEYS)
-        if found is None:
-            raise CalibrationError(f"{where}: no camera matrix (tried {', '.join(_K_KEYS)})")
-        K = found[1]
-        if K.size != 9:
-            raise CalibrationError(f"{where}: {found[0]} has {K.size} values, expected 3x3")
-        K = K.reshape(3, 3)
-        found = _node_array(fs, _DIST_KEYS)
-        dist = np.zeros(5) if found is None else found[1].ravel()
-        if dist.size > 5 and np.any(dist[5:] != 0):
-            raise CalibrationError(
-                f"{where}: {dist.size} distortion coefficients; only k1 k2 p1 p2 k3 are supported"
-            )
-        dist = np.concatenate([dist, np.zeros(5)])[:5]
-        found = _node_array(fs, _R_KEYS)
-        if found is None:
-            raise CalibrationError(f"{where}: no rotation (tried {', '.join(_R_KEYS)})")
-        rot = found[1]
-        if rot.size == 3:
-            R, _ = cv2.Rodrigues(rot.reshape(3, 1))
-        elif rot.size == 9:
-            R = rot.reshape(3, 3)
-        else:
-            raise CalibrationError(
-                f"{where}: {found[0]} has {rot.size} values (a Rodrigues vector or a 3x3 matrix)"
-            )
-        found = _node_array(fs, _T_KEYS)
-        if found is None:
-            raise CalibrationError(f"{where}: no translation (tried {', '.join(_T_KEYS)})")
-        if found[1].size != 3:
-            raise CalibrationError(f"{where}: {found[0]} has {found[1].size} values, expected 3")
-        t = found[1].reshape(3) * units_scale
-        if image_size is not None:
-            w, h = (int(x) for x in image_size)
-        else:
-            w, h = _node_int(fs, _W_KEYS), _node_int(fs, _H_KEYS)
-            if w is None or h is None:
-                sz = _node_array(fs, _SIZE_KEYS)
-                if sz is not None and sz[1].size == 2:
-                    w, h = (int(x) for x in sz[1].ravel())
-            if w is None or h is None:
-                raise CalibrationError(
-                    f"{where}: no image size in the file; pass image_size=(width, height)"
-                )
+        return opencv_camera(fs, path, name, units_scale, image_size)
     finally:
         fs.release()
+
+
+def opencv_camera(fs, path: Path, name: str, units_scale: float, image_size) -> Camera:
+    """One camera from an open FileStorage or one of its map nodes (the keys of
+    ``import_opencv``); a file holding every camera passes each camera's node."""
+    where = f"{path} (camera {name!r})"
+    found = _node_array(fs, _K_KEYS)
+    if found is None:
+        raise CalibrationError(f"{where}: no camera matrix (tried {', '.join(_K_KEYS)})")
+    K = found[1]
+    if K.size != 9:
+        raise CalibrationError(f"{where}: {found[0]} has {K.size} values, expected 3x3")
+    K = K.reshape(3, 3)
+    found = _node_array(fs, _DIST_KEYS)
+    dist = np.zeros(5) if found is None else found[1].ravel()
+    if dist.size > 5 and np.any(dist[5:] != 0):
+        raise CalibrationError(
+            f"{where}: {dist.size} distortion coefficients; only k1 k2 p1 p2 k3 are supported"
+        )
+    dist = np.concatenate([dist, np.zeros(5)])[:5]
+    found = _node_array(fs, _R_KEYS)
+    if found is None:
+        raise CalibrationError(f"{where}: no rotation (tried {', '.join(_R_KEYS)})")
+    rot = found[1]
+    if rot.size == 3:
+        R, _ = cv2.Rodrigues(rot.reshape(3, 1))
+    elif rot.size == 9:
+        R = rot.reshape(3, 3)
+    else:
+        raise CalibrationError(
+            f"{where}: {found[0]} has {rot.size} values (a Rodrigues vector or a 3x3 matrix)"
+        )
+    found = _node_array(fs, _T_KEYS)
+    if found is None:
+        raise CalibrationError(f"{where}: no translation (tried {', '.join(_T_KEYS)})")
+    if found[1].size != 3:
+        raise CalibrationError(f"{where}: {found[0]} has {found[1].size} values, expected 3")
+    t = found[1].reshape(3) * units_scale
+    if image_size is not None:
+        w, h = (int(x) for x in image_size)
+    else:
+        w, h = _node_int(fs, _W_KEYS), _node_int(fs, _H_KEYS)
+        if w is None or h is None:
+            sz = _node_array(fs, _SIZE_KEYS)
+            if sz is not None and sz[1].size == 2:
+                w, h = (int(x) for x in sz[1].ravel())
+        if w is None or h is None:
+            raise CalibrationError(
+                f"{where}: no image size in the file; pass image_size=(width, height)"
+            )
     try:
         return Camera(name, K, dist, R, t, w, h)
     except ValueError as e:
