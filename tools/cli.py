@@ -1,11 +1,13 @@
 """``hulltrack``: the command line, one subcommand per stage, composing on capture directories.
 
     hulltrack synth        mocap or procedural motion -> a synthetic studio capture
+    hulltrack import       a studio recording (videos, calibration) -> a capture
     hulltrack reconstruct  capture -> silhouettes and voxel visual hulls (cached)
     hulltrack describe     capture -> volume descriptors or shape contexts (cached)
     hulltrack train        captures of actions -> a model bank
     hulltrack track        capture + bank -> poses per frame
     hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy
+    hulltrack export       track -> world-frame motion as BVH, CSV or JSON
     hulltrack experiment   the paper's Tables 1 and 2 on real mocap
     hulltrack demo         everything above on the built-in procedural studio
 """
@@ -18,7 +20,9 @@ from pathlib import Path
 
 from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
+from hulltrack.tools.io.calibration_formats import FORMATS as CALIBRATION_FORMATS
 from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
+from hulltrack.tools.studio_import.frame import UNITS, UPS
 from hulltrack.tools.subjects import SUBJECTS
 
 
@@ -87,6 +91,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rrd", type=Path, help="write a rerun recording of the capture")
 
+    # issue 12 §1: a studio recording becomes a capture (tools/studio_import/)
+    p = sub.add_parser("import", help="a studio recording (videos, calibration) -> a capture")
+    p.add_argument("--calibration", type=Path, nargs="+", required=True, metavar="FILE",
+                   help="calibration file(s): OpenCV XML/YAML (one per camera or one for all), "
+                        "EasyMocap intri.yml extri.yml, aniposelib calibration.toml, CMU "
+                        "Panoptic calibration_*.json or a capture's calibration.json")
+    p.add_argument("--format", choices=CALIBRATION_FORMATS, help="the calibration's format "
+                   "(detected from the files)")
+    p.add_argument("--video", action="append", required=True, metavar="CAM=FILE",
+                   help="a camera's video or image folder; repeat for every camera")
+    p.add_argument("--background", action="append", metavar="CAM=FILE",
+                   help="a camera's background video, image folder or image (the plate is the "
+                        "per-pixel median); every camera or none")
+    p.add_argument("--units", choices=tuple(UNITS), help="the calibration's length units "
+                   "(detected from the camera distances)")
+    p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up=-z "
+                   "(detected from the cameras' mean up vector)")
+    p.add_argument("--volume", help="carving volume xmin,ymin,zmin,xmax,ymax,zmax in metres "
+                   "(default: around the silhouettes' triangulated centre, cut to what every "
+                   "camera sees)")
+    p.add_argument("--frames", type=_frames, help="frame range A:B (of those that decode)")
+    p.add_argument("--fps", type=float, help="frame rate (default: the first video's)")
+    p.add_argument("--codec", choices=("avi", "mp4", "png"), default="avi",
+                   help="how the capture stores frames: avi (lossless FFV1), mp4, png")
+    p.add_argument("--subject", default="subject", help="the subject's name")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--out", type=Path, required=True, help="capture directory to write")
+
     p = sub.add_parser("reconstruct", help="silhouettes and voxel visual hulls of a capture")
     p.add_argument("capture", type=Path)
     _recon_args(p)
@@ -130,12 +162,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--particles", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, help="track file (default: in the capture)")
+    p.add_argument("--height", type=float, help="the subject's standing height in metres, for "
+                   "the exported skeleton (default: the mocap's, else the hull's)")
     _recon_args(p, of_bank=True)
     p.add_argument("--rrd", type=Path)
 
     p = sub.add_parser("evaluate", help="errors of a track against the capture's mocap")
     p.add_argument("track", type=Path)
     p.add_argument("--json", action="store_true", help="end with one JSON object")
+
+    # issue 12 §4: the tracked motion in world coordinates (tools/io/motion_export.py)
+    p = sub.add_parser("export", help="a track's motion in world coordinates: BVH, CSV, JSON")
+    p.add_argument("track", type=Path)
+    p.add_argument("--format", choices=("bvh", "csv", "json"),
+                   help="output format (default: from the --out suffix)")
+    p.add_argument("--out", type=Path, required=True, help="file to write")
 
     p = sub.add_parser("experiment", help="the paper's experiment (Tables 1, 2, Fig. 14)")
     p.add_argument("--data", type=Path, default=None, help="shared data (../shared/data)")

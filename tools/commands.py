@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -76,6 +77,27 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    # issue 12 §1; the steps and the sanity report are logged by tools/studio_import
+    from hulltrack.tools.studio_import import import_recording
+    from hulltrack.tools.studio_import.sources import parse_camera_files
+    from hulltrack.tools.studio_import.volume import parse_volume
+
+    if not logging.getLogger().handlers:
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    report = import_recording(
+        args.calibration, parse_camera_files(args.video, "--video"), args.out,
+        backgrounds=parse_camera_files(args.background, "--background"), units=args.units,
+        up=args.up, volume=parse_volume(args.volume) if args.volume else None, fmt=args.format,
+        frames=args.frames, fps=args.fps, codec=args.codec, subject=args.subject,
+        overwrite=args.overwrite)
+    failed = [c["check"] for c in report.checks if not c["ok"]]
+    print(f"wrote capture {args.out}: {report.frames[1] - report.frames[0]} frames of "
+          f"{len(report.cameras)} cameras, units {report.units}, up {report.up}, volume "
+          f"{report.volume}; sanity: {'all checks passed' if not failed else 'check ' + ', '.join(failed)}")
+    return 0
+
+
 def cmd_reconstruct(args: argparse.Namespace) -> int:
     cap = Capture.open(args.capture)
     hulls = pipeline.reconstruct(cap, _recon_settings(args), rrd=args.rrd,
@@ -121,7 +143,8 @@ def cmd_track(args: argparse.Namespace) -> int:
                                                   args.particles, args.seed)
     result = pipeline.track(args.capture, args.bank, method=args.method,
                             particles=args.particles, seed=args.seed,
-                            recon=_recon_asked(args) or None, out=out, rrd=args.rrd)
+                            recon=_recon_asked(args) or None, out=out, rrd=args.rrd,
+                            height=args.height)
     note = pipeline.respread_message(result)
     if note:
         print(note)
@@ -144,6 +167,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    # issue 12 §4: a track's world motion through tools/io/motion_export.py
+    from hulltrack.tools.io.motion_export import EXPORT_FORMATS, export_motion
+    from hulltrack.tools.io.track_file import load_track, load_world
+
+    fmt = args.format or args.out.suffix.lstrip(".").lower()
+    if fmt not in EXPORT_FORMATS:
+        raise ValueError(f"{args.out}: give --format ({', '.join(EXPORT_FORMATS)}); the "
+                         "suffix does not say")
+    result, world = load_track(args.track), load_world(args.track)
+    if world is None:
+        raise ValueError(f"{args.track}: the track has no world motion (written before it "
+                         "was stored); run hulltrack track again")
+    export_motion(fmt, args.out, world, result.poses,
+                  meta={"track": str(args.track), "method": result.method})
+    print(f"wrote {args.out}: {result.n_frames} frames at {world.fps:g} fps, {fmt}, "
+          f"skeleton from the {world.skeleton_source}")
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick,
                    sets=None if args.sets is None else [int(s) for s in args.sets.split(",")],
@@ -157,7 +200,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "synth": cmd_synth, "reconstruct": cmd_reconstruct, "describe": cmd_describe,
+    "synth": cmd_synth, "import": cmd_import, "reconstruct": cmd_reconstruct, "describe": cmd_describe,
     "train": cmd_train, "track": cmd_track, "evaluate": cmd_evaluate,
-    "experiment": cmd_experiment, "demo": cmd_demo,
+    "export": cmd_export, "experiment": cmd_experiment, "demo": cmd_demo,
 }

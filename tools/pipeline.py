@@ -53,6 +53,7 @@ from hulltrack.tools.stages import (
     volume_frames,
 )
 from hulltrack.tools.training_data import TrainingAction, action_data, join_clips, path_feature_fn
+from hulltrack.tools.world_motion import world_track
 from hulltrack.tracker import TrackerConfig, TrackResult
 from hulltrack.tracker import track as run_filter
 from hulltrack.tracker.metrics import action_accuracy, per_action_rms_mm, pose_error
@@ -381,7 +382,8 @@ def _oracle_models(cap: Capture, bank) -> np.ndarray:
 def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 500, seed: int = 0,
           recon: ReconSettings | Mapping[str, Any] | None = None, out: Path | None = None,
           rrd: Path | None = None, progress: bool = True, compare: Sequence[Path] = (),
-          keep_particles: bool | None = None, oracle: bool = False) -> TrackResult:
+          keep_particles: bool | None = None, oracle: bool = False,
+          height: float | None = None) -> TrackResult:
     """Track a capture with a bank (Sec. 4.1); returns the TrackResult.
 
     The features are computed with the bank's own reconstruction settings, so that the
@@ -393,6 +395,10 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     recording). ``oracle``: the error budget's oracle-selection track (issue 11 §1): the
     particles are held in the model of each frame's true action (the capture's labels; a
     frame whose action has no model in the bank is tracked as the method does).
+    The track file also holds the motion in the world (``tools/world_motion.py``: root
+    trajectory from the hulls, heading, the subject's skeleton, fps; ``height``: the
+    subject's standing height in metres when the capture has no mocap, else the hull's).
+    A capture without mocap tracks and records as one with it, less the truth.
     """
     if method not in registry.METHODS:
         raise ValueError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
@@ -413,17 +419,18 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
                             progress=bar.tick, keep_particles=keep, oracle=hold)
     finally:
         bar.finish()
+    world = world_track(result, hulls, cap.fps, cap.motion(), height)
     if out is not None:
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
-        save_track(result, out)
+        save_track(result, out, world)
         write_json(out.with_suffix(".json"), {"capture": str(Path(capture).resolve()),
                                               "bank": str(Path(bank_dir).resolve()),
                                               "method": method, "particles": particles,
                                               "seed": seed})
     if rrd is not None:
         log_track(cap, bank, result, hulls, rrd, compare=_load_compared(compare),
-                  progress=progress)
+                  progress=progress, world=world)
     return result
 
 

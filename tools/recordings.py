@@ -147,24 +147,30 @@ def log_bank(bank, rrd: Path, interpolated: Sequence[tuple] = ()) -> None:
 
 
 def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
-              compare: Sequence = (), progress: bool = True) -> None:
+              compare: Sequence = (), progress: bool = True, world=None) -> None:
     """A track in the studio: images, hull, true and estimated skeletons (3D and over the
     images), particles in every model's latent space with the selected model highlighted,
     and the per-frame errors of this and the ``compare`` tracks (TrackResults of the same
-    capture)."""
+    capture). Without mocap the estimate is drawn where ``world`` (the track's
+    ``WorldTrack``) puts it, and there is no truth and no error curve."""
     truth = cap.motion()
-    if truth is None:
-        raise ValueError(f"{cap.root}: no mocap ground truth (mocap/motion.npz) to evaluate "
-                         "against")
-    curves = {r.method: pose_error(truth.skeleton, r.poses, truth.poses).per_frame_mm
-              for r in (result, *compare)}
+    if truth is None and world is None:
+        raise ValueError(f"{cap.root}: no mocap ground truth (mocap/motion.npz) and no world "
+                         "track to place the estimate")
+    curves = {} if truth is None else {
+        r.method: pose_error(truth.skeleton, r.poses, truth.poses).per_frame_mm
+        for r in (result, *compare)}
     names = cap.camera_names
-    true_world = truth.positions()
-    # the estimate drawn at the truth's root and heading: the error is root-relative and
-    # heading-free, and this puts the two skeletons where the reader compares them
-    est_world = forward_kinematics(truth.skeleton,
-                                   remove_heading(result.poses, yaw=-heading(truth.poses)),
-                                   truth.root)
+    if truth is None:
+        true_world = None
+        est_world = world.positions(result.poses)
+    else:
+        true_world = truth.positions()
+        # the estimate drawn at the truth's root and heading: the error is root-relative and
+        # heading-free, and this puts the two skeletons where the reader compares them
+        est_world = forward_kinematics(truth.skeleton,
+                                       remove_heading(result.poses, yaw=-heading(truth.poses)),
+                                       truth.root)
     models = [m.name for m in bank.models]
     blueprint = rrlog.default_blueprint(names, models, series=("metrics",))
     with rrlog.recording(rrd, blueprint, name=f"track {result.method} {Path(cap.root).name}") as rec:
@@ -175,9 +181,11 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
             rrlog.set_frame(rec, i, cap.fps)
             rrlog.log_images(rec, cap.frame(i))
             rrlog.log_hull(rec, hulls.body_points(i), hulls.surface_points(i), hulls.voxel)
-            rrlog.log_skeleton(rec, "truth", true_world[i])
+            if true_world is not None:
+                rrlog.log_skeleton(rec, "truth", true_world[i])
             rrlog.log_skeleton(rec, "estimate", est_world[i])
-            rrlog.log_joints_2d(rec, cap.cameras, true_world[i], est_world[i])
+            rrlog.log_joints_2d(rec, cap.cameras, None if true_world is None else true_world[i],
+                                est_world[i])
             if result.particles is not None:
                 logc = result.particle_logc[i].astype(np.float64)
                 finite = np.isfinite(logc)

@@ -241,14 +241,16 @@ def summarize_rrd(path: str | Path) -> dict[str, dict[str, int]]:
     return out
 
 
-def log_joints_2d(rec: rr.RecordingStream | None, cameras: Sequence[Camera], truth: np.ndarray,
-                  estimate: np.ndarray) -> None:
-    """True and estimated joints projected over every camera's image."""
+def log_joints_2d(rec: rr.RecordingStream | None, cameras: Sequence[Camera],
+                  truth: np.ndarray | None, estimate: np.ndarray) -> None:
+    """True (None: no truth) and estimated joints projected over every camera's image."""
     if rec is None:
         return
     for cam in cameras:
         for which, joints, color in (("truth", truth, TRUTH_COLOR),
                                      ("estimate", estimate, ESTIMATE_COLOR)):
+            if joints is None:
+                continue
             uv = cam.project(np.asarray(joints))[0].astype(np.float32)
             rec.log(f"world/cameras/{cam.name}/joints/{which}",
                     rr.LineStrips2D([[uv[p], uv[c]] for p, c in BONES], colors=color, radii=1.5))

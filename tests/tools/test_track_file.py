@@ -82,9 +82,9 @@ def test_errors_name_the_file(tmp_path):
     save_track(r, tmp_path / "v.npz")
     with np.load(tmp_path / "v.npz") as z:
         arrays = dict(z)
-    np.savez(tmp_path / "v2.npz", **{**arrays, "format_version": np.array(2)})
-    with pytest.raises(TrackFormatError, match="v2.npz.*version 2"):
-        load_track(tmp_path / "v2.npz")
+    np.savez(tmp_path / "v3.npz", **{**arrays, "format_version": np.array(3)})
+    with pytest.raises(TrackFormatError, match="v3.npz.*version 3"):
+        load_track(tmp_path / "v3.npz")
     np.savez(tmp_path / "short.npz", **{k: v for k, v in arrays.items() if k != "poses"})
     with pytest.raises(TrackFormatError, match="short.npz.*poses"):
         load_track(tmp_path / "short.npz")
