@@ -108,6 +108,12 @@ def build_parser() -> argparse.ArgumentParser:
                    "(detected from the camera distances)")
     p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up=-z "
                    "(detected from the cameras' mean up vector)")
+    p.add_argument("--scale", type=float, default=1.0, help="an extra factor on the "
+                   "calibration's lengths (1; the board check below suggests one)")
+    p.add_argument("--checkerboard", action="append", metavar="CAM=FILE", help="a video or "
+                   "image of the calibration board on the floor: checks the calibration's scale")
+    p.add_argument("--board", help="the board: COLSxROWSxSQUARE inner corners and square size "
+                   "in the calibration's units (e.g. 8x6x115), or a checkerboard.xml")
     p.add_argument("--volume", help="carving volume xmin,ymin,zmin,xmax,ymax,zmax in metres "
                    "(default: around the silhouettes' triangulated centre, cut to what every "
                    "camera sees)")

@@ -80,6 +80,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_import(args: argparse.Namespace) -> int:
     # issue 12 §1; the steps and the sanity report are logged by tools/studio_import
     from hulltrack.tools.studio_import import import_recording
+    from hulltrack.tools.studio_import.board import parse_board
     from hulltrack.tools.studio_import.sources import parse_camera_files
     from hulltrack.tools.studio_import.volume import parse_volume
 
@@ -90,7 +91,9 @@ def cmd_import(args: argparse.Namespace) -> int:
         backgrounds=parse_camera_files(args.background, "--background"), units=args.units,
         up=args.up, volume=parse_volume(args.volume) if args.volume else None, fmt=args.format,
         frames=args.frames, fps=args.fps, codec=args.codec, subject=args.subject,
-        overwrite=args.overwrite)
+        overwrite=args.overwrite, scale=args.scale,
+        checkerboards=parse_camera_files(args.checkerboard, "--checkerboard"),
+        board=parse_board(args.board) if args.board else None)
     failed = [c["check"] for c in report.checks if not c["ok"]]
     print(f"wrote capture {args.out}: {report.frames[1] - report.frames[0]} frames of "
           f"{len(report.cameras)} cameras, units {report.units}, up {report.up}, volume "

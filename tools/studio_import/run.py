@@ -24,6 +24,7 @@ from hulltrack.recon.silhouette import extract_silhouette
 from hulltrack.tools.io.calibration_formats import FORMAT_UNITS, load_cameras
 from hulltrack.tools.io.capture import CaptureWriter
 from hulltrack.tools.studio_import import sanity
+from hulltrack.tools.studio_import.board import Board, board_check
 from hulltrack.tools.studio_import.frame import (
     PLAUSIBLE_M,
     UNITS,
@@ -67,6 +68,7 @@ class ImportReport:
     volume: tuple
     volume_from: str
     checks: list[dict] = field(default_factory=list)
+    scale: float = 1.0
 
     @property
     def ok(self) -> bool:
@@ -110,7 +112,9 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
                      volume: tuple | None = None, fmt: str | None = None,
                      frames: slice | None = None, fps: float | None = None,
                      codec: str = "avi", subject: str = "subject", samples: int = 5,
-                     overwrite: bool = False) -> ImportReport:
+                     overwrite: bool = False, scale: float = 1.0,
+                     checkerboards: Mapping[str, str | Path] | None = None,
+                     board: Board | None = None) -> ImportReport:
     """A studio recording as a capture directory (issue 12 §1); returns the import report.
 
     Parameters
@@ -129,6 +133,10 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
     fps : the frame rate (default: the first video's)
     codec : "avi" (lossless FFV1), "mp4" (mp4v) or "png" (one image per frame)
     samples : frames carved coarsely for the volume and the sanity checks
+    scale : an extra factor on the calibration's lengths (e.g. 0.767 for a calibration made
+        with 150 mm squares on a 115 mm board)
+    checkerboards, board : {camera: video or image of the calibration board on the floor}
+        and the board (``board.parse_board``): checks the calibration's scale against it
     """
     out = Path(out)
     if codec not in CODECS:
@@ -152,7 +160,9 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
         up_rotation(up)
         if up != up_detected:
             log.warning("--up %s, but the cameras' mean up vector says %s", up, up_detected)
-    cams = to_world(raw, UNITS[units], up)
+    if not scale > 0:
+        raise ValueError(f"--scale must be > 0, got {scale}")
+    cams = to_world(raw, UNITS[units] * scale, up)
 
     decodable = {n: s.count() for n, s in sources.items()}
     n_all = min(decodable.values())
@@ -209,6 +219,12 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
         log.info("volume %s - %s m (from %s)", lo, hi, volume_from)
         checks = [sanity.check_cameras_above_floor(cams),
                   sanity.check_volume_seen(seen_fraction(cams, lo, hi))]
+        if checkerboards:
+            if board is None:
+                raise ValueError("--checkerboard needs --board (e.g. 8x6x115)")
+            views = {n: next(FrameSource(p, n).frames(0, 1))[1]
+                     for n, p in checkerboards.items()}
+            checks.append(board_check(cams, views, board, UNITS[units] * scale))
         if masks:
             grid = Grid.around(np.array(lo), np.array(hi), SAMPLE_VOXEL)
             carver = Carver(cams, grid)
@@ -218,7 +234,7 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
             (log.info if c["ok"] else log.warning)("sanity: %s", c["message"])
         report = ImportReport(str(out), fmt, [c.name for c in cams], units, units_detected,
                               round(distance, 3), up, up_detected, float(fps), (start, stop),
-                              decodable, (lo, hi), volume_from, checks)
+                              decodable, (lo, hi), volume_from, checks, float(scale))
         writer.metadata.update({
             "volume": [list(lo), list(hi)],
             "import": report.to_dict() | {
