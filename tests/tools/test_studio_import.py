@@ -189,3 +189,20 @@ def test_import_and_reconstruct_the_uu_recording(tmp_path, capsys):
     assert not board["ok"] and all(1.25 < r < 1.4 for r in board["ratios"].values())
     hulls = reconstruct(cap, progress=False)
     assert all(len(b) > 1000 for b in hulls.body)
+
+
+def test_overlay_paints_where_the_hull_projects():
+    from hulltrack.tools.studio_import.overlay import hull_figure, overlay_hull
+    rig = ring_rig(3, size=(120, 90))
+    pts = np.random.default_rng(0).uniform([-0.2, -0.2, 0.5], [0.2, 0.2, 1.5], (300, 3))
+    black = np.zeros((90, 120, 3), np.uint8)
+    out = overlay_hull(black, rig[0], pts)
+    uv, _ = rig[0].project(pts)
+    px = uv.round().astype(int)
+    assert (out[px[:, 1], px[:, 0]].sum(axis=1) > 0).all()
+    far = np.ones((90, 120), bool)
+    far[max(px[:, 1].min() - 3, 0):px[:, 1].max() + 4, max(px[:, 0].min() - 3, 0):
+        px[:, 0].max() + 4] = False
+    assert not out[far].any()  # nothing painted away from the hull
+    fig = hull_figure({c.name: black for c in rig}, rig, pts, pts, tile=50)
+    assert fig.shape == (50, 150, 3)

@@ -69,9 +69,10 @@ def measured_square(camera: Camera, image_rgb: np.ndarray, board: Board,
 
 
 def board_check(cameras: Sequence[Camera], images: Mapping[str, np.ndarray], board: Board,
-                unit_m: float) -> dict:
-    """The sanity check: the calibration's square size against the printed one
-    (``board[2]`` calibration units of ``unit_m`` metres) on every camera that finds it."""
+                units: str, unit_m: float) -> dict:
+    """The sanity check: the square size the ``cameras`` (in metres, any ``--scale``
+    applied) measure against the printed one (``board[2]`` ``units`` of ``unit_m`` metres)
+    on every camera that finds the board."""
     printed = board[2] * unit_m
     by_name = {c.name: c for c in cameras}
     ratios = {}
@@ -84,9 +85,9 @@ def board_check(cameras: Sequence[Camera], images: Mapping[str, np.ndarray], boa
                 "message": f"the {board[0]}x{board[1]} board was found in no checkerboard view"}
     r = float(np.median(list(ratios.values())))
     ok = abs(r - 1.0) < 0.05
-    msg = (f"the calibration measures the board's {board[2]:g}-unit squares as "
-           f"{r * board[2]:.0f} ({r:.2f}x; per camera {ratios})")
+    msg = (f"the calibration measures the board's {board[2]:g} {units} squares as "
+           f"{r * board[2]:.0f} {units} ({r:.3f}x; per camera {ratios})")
     if not ok:
-        msg += f": its lengths are {r:.2f}x too {'large' if r > 1 else 'small'}; --scale " \
-               f"{1 / r:.3f} corrects them"
+        msg += f": its lengths are {r:.2f}x too {'large' if r > 1 else 'small'}; " \
+               f"--scale {1 / r:.3f} (times any --scale given) corrects them"
     return {"check": "checkerboard scale", "ok": ok, "ratios": ratios, "message": msg}

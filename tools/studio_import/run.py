@@ -224,7 +224,7 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
                 raise ValueError("--checkerboard needs --board (e.g. 8x6x115)")
             views = {n: next(FrameSource(p, n).frames(0, 1))[1]
                      for n, p in checkerboards.items()}
-            checks.append(board_check(cams, views, board, UNITS[units] * scale))
+            checks.append(board_check(cams, views, board, units, UNITS[units]))
         if masks:
             grid = Grid.around(np.array(lo), np.array(hi), SAMPLE_VOXEL)
             carver = Carver(cams, grid)
