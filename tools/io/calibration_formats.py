@@ -89,7 +89,8 @@ def load_opencv_all(path: str | os.PathLike, units_scale: float = 1.0,
     if not fs.isOpened():
         raise CalibrationError(f"{path}: cannot open as OpenCV FileStorage (XML/YAML)")
     try:
-        names = [k for k in fs.root().keys() if fs.getNode(k).isMap()]
+        # a cv2.FileNode is no dict: iterating it does not give its keys
+        names = [k for k in fs.root().keys() if fs.getNode(k).isMap()]  # noqa: SIM118
         if not names:
             raise CalibrationError(f"{path}: no camera maps at the top level")
         return [opencv_camera(fs.getNode(n), path, n, float(units_scale), _size_of(image_size, n))
@@ -322,7 +323,8 @@ def _opencv_one_file(path: Path) -> bool:
     """Whether an OpenCV file holds several cameras (top-level maps) rather than one."""
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
-        return fs.isOpened() and any(fs.getNode(k).isMap() for k in fs.root().keys())
+        return fs.isOpened() and any(fs.getNode(k).isMap()
+                                     for k in fs.root().keys())  # noqa: SIM118
     finally:
         fs.release()
 
