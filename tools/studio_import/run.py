@@ -23,7 +23,6 @@ from hulltrack.recon.hull import Carver, Grid
 from hulltrack.recon.silhouette import extract_silhouette
 from hulltrack.tools.io.calibration_formats import FORMAT_UNITS, load_cameras
 from hulltrack.tools.io.capture import CaptureWriter
-from hulltrack.tools.studio_import import sanity
 from hulltrack.tools.studio_import.board import Board, board_check
 from hulltrack.tools.studio_import.frame import (
     PLAUSIBLE_M,
@@ -34,6 +33,11 @@ from hulltrack.tools.studio_import.frame import (
     studio_distance,
     to_world,
     up_rotation,
+)
+from hulltrack.tools.studio_import.sanity import (
+    check_cameras_above_floor,
+    check_hulls,
+    check_volume_seen,
 )
 from hulltrack.tools.studio_import.sources import FrameSource, background_plate
 from hulltrack.tools.studio_import.volume import (
@@ -217,8 +221,8 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
                 volume_from = "the cameras' common centre (no silhouettes)"
             lo, hi = subject_volume(cams, centre)
         log.info("volume %s - %s m (from %s)", lo, hi, volume_from)
-        checks = [sanity.check_cameras_above_floor(cams),
-                  sanity.check_volume_seen(seen_fraction(cams, lo, hi))]
+        checks = [check_cameras_above_floor(cams),
+                  check_volume_seen(seen_fraction(cams, lo, hi))]
         if checkerboards:
             if board is None:
                 raise ValueError("--checkerboard needs --board (e.g. 8x6x115)")
@@ -229,7 +233,7 @@ def import_recording(calibration: Sequence[str | Path], videos: Mapping[str, str
             grid = Grid.around(np.array(lo), np.array(hi), SAMPLE_VOXEL)
             carver = Carver(cams, grid)
             occ = [carver.carve([m[c.name] for c in cams]) for m in masks]
-            checks += sanity.check_hulls(occ, list(sample_images))
+            checks += check_hulls(occ, list(sample_images))
         for c in checks:
             (log.info if c["ok"] else log.warning)("sanity: %s", c["message"])
         report = ImportReport(str(out), fmt, [c.name for c in cams], units, units_detected,
