@@ -206,3 +206,50 @@ def test_overlay_paints_where_the_hull_projects():
     assert not out[far].any()  # nothing painted away from the hull
     fig = hull_figure({c.name: black for c in rig}, rig, pts, pts, tile=50)
     assert fig.shape == (50, 150, 3)
+
+
+def test_sanity_reports_a_volume_that_cuts_the_hull_or_that_cameras_miss(recording, tmp_path):
+    root, rig, _, files = recording
+    names = [c.name for c in rig]
+    common = dict(backgrounds={n: root / "bg" / n for n in names}, fps=25.0,
+                  frames=slice(0, 2))
+    videos = {n: root / "video" / n for n in names}
+    small = import_recording(files, videos, tmp_path / "a", volume=((-0.3, -0.3, 0.0),
+                                                                    (0.3, 0.3, 1.0)), **common)
+    failed = {c["check"] for c in small.checks if not c["ok"]}
+    assert failed == {"hull inside the volume"}
+    huge = import_recording(files, videos, tmp_path / "b", volume=((-6.0, -6.0, 0.0),
+                                                                   (6.0, 6.0, 4.0)), **common)
+    assert "volume seen by every camera" in {c["check"] for c in huge.checks if not c["ok"]}
+
+
+def _floor_board_image(cam: Camera, cols: int, rows: int, square: float) -> np.ndarray:
+    """The view of a checkerboard of (cols + 1) x (rows + 1) squares lying on the floor
+    around the origin, rendered by casting every pixel's ray onto z = 0."""
+    v, u = np.mgrid[0:cam.height, 0:cam.width]
+    rays = cam.pixel_rays(np.column_stack([u.ravel(), v.ravel()]).astype(float))
+    s = -cam.center[2] / rays[:, 2]
+    xy = cam.center[:2] + s[:, None] * rays[:, :2]
+    ij = np.floor(xy / square + np.array([cols + 1, rows + 1]) / 2).astype(int)
+    inside = (s > 0) & (ij[:, 0] >= 0) & (ij[:, 0] <= cols) & (ij[:, 1] >= 0) & \
+        (ij[:, 1] <= rows)
+    img = np.full(len(s), 128, np.uint8)
+    margin = (s > 0) & (np.abs(xy) < (np.array([cols + 3, rows + 3]) * square / 2)).all(1)
+    img[margin] = 255
+    img[inside & ((ij[:, 0] + ij[:, 1]) % 2 == 0)] = 0
+    return np.repeat(img.reshape(cam.height, cam.width, 1), 3, axis=2)
+
+
+def test_board_check_measures_the_calibration_scale():
+    from hulltrack.tools.studio_import.board import board_check, parse_board
+    rig = ring_rig(2, radius=2.0, height=2.0, size=(480, 360), target=(0.0, 0.0, 0.0))
+    board = parse_board("8x6x115")
+    images = {c.name: _floor_board_image(c, 8, 6, 0.115) for c in rig}
+    right = board_check(rig, images, board, "mm", 1e-3)
+    assert right["ok"] and all(r == pytest.approx(1.0, abs=0.01)
+                               for r in right["ratios"].values())
+    # the same images with a calibration whose lengths are 1.3x too large
+    scaled = to_world(rig, 1.3, "+z")
+    wrong = board_check(scaled, images, board, "mm", 1e-3)
+    assert not wrong["ok"] and "--scale 0.77" in wrong["message"]
+    assert all(r == pytest.approx(1.3, abs=0.013) for r in wrong["ratios"].values())
