@@ -211,8 +211,8 @@ def test_overlay_paints_where_the_hull_projects():
 def test_sanity_reports_a_volume_that_cuts_the_hull_or_that_cameras_miss(recording, tmp_path):
     root, rig, _, files = recording
     names = [c.name for c in rig]
-    common = dict(backgrounds={n: root / "bg" / n for n in names}, fps=25.0,
-                  frames=slice(0, 2))
+    common = {"backgrounds": {n: root / "bg" / n for n in names}, "fps": 25.0,
+              "frames": slice(0, 2)}
     videos = {n: root / "video" / n for n in names}
     small = import_recording(files, videos, tmp_path / "a", volume=((-0.3, -0.3, 0.0),
                                                                     (0.3, 0.3, 1.0)), **common)
