@@ -1,5 +1,16 @@
 """``hulltrack``: the command line, one subcommand per stage, composing on capture directories.
 
+    hulltrack synth        mocap or procedural motion -> a synthetic studio capture
+    hulltrack import       a studio recording (videos, calibration) -> a capture
+    hulltrack reconstruct  capture -> silhouettes and voxel visual hulls (cached)
+    hulltrack describe     capture -> volume descriptors or shape contexts (cached)
+    hulltrack train        captures of actions -> a model bank
+    hulltrack track        capture + bank -> poses per frame
+    hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy
+    hulltrack export       track -> world-frame motion as BVH, CSV or JSON
+    hulltrack experiment   the paper's Tables 1 and 2 on real mocap
+    hulltrack demo         everything above on the built-in procedural studio
+
 This module is the parser and the error boundary; the bodies are ``tools/commands.py``
 (``COMMANDS[name](args)``). The conventions every subcommand follows, and that a new one
 (``import``, ``export``, ``batch``, ...) gets by being added here:
@@ -51,7 +62,9 @@ from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.tools import logs, progress
 from hulltrack.tools.config_file import command_defaults, load_config
+from hulltrack.tools.io.calibration_formats import FORMATS as CALIBRATION_FORMATS
 from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
+from hulltrack.tools.studio_import.frame import UNITS, UPS
 from hulltrack.tools.subjects import SUBJECTS
 
 __all__ = ["build_parser", "guarded", "int_list", "main", "natural", "positive_float",
@@ -272,6 +285,43 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seed of the procedural motion and the sensor noise")
     p.add_argument("--rrd", type=Path, metavar="FILE", help="a rerun recording of the capture")
 
+    # issue 12 §1: a studio recording becomes a capture (tools/studio_import/)
+    p = _command(sub, "import", "a studio recording (videos, calibration) -> a capture")
+    p.add_argument("--calibration", type=Path, nargs="+", required=True, metavar="FILE",
+                   help="calibration file(s): OpenCV XML/YAML (one per camera or one for all), "
+                        "EasyMocap intri.yml extri.yml, aniposelib calibration.toml, CMU "
+                        "Panoptic calibration_*.json or a capture's calibration.json")
+    p.add_argument("--format", choices=CALIBRATION_FORMATS, help="the calibration's format "
+                   "(default: detected from the files)")
+    p.add_argument("--video", action="append", required=True, metavar="CAM=FILE",
+                   help="a camera's video or image folder; repeat for every camera")
+    p.add_argument("--background", action="append", metavar="CAM=FILE",
+                   help="a camera's background video, image folder or image (the plate is the "
+                        "per-pixel median); every camera or none")
+    p.add_argument("--units", choices=tuple(UNITS), help="the calibration's length units "
+                   "(default: detected from the camera distances)")
+    p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up=-z "
+                   "(default: detected from the cameras' mean up vector)")
+    p.add_argument("--scale", type=positive_float, default=1.0,
+                   help="an extra factor on the calibration's lengths (the board check "
+                        "suggests one)")
+    p.add_argument("--checkerboard", action="append", metavar="CAM=FILE", help="a video or "
+                   "image of the calibration board on the floor: checks the calibration's scale")
+    p.add_argument("--board", help="the board: COLSxROWSxSQUARE inner corners and square size "
+                   "in the calibration's units (e.g. 8x6x115), or a checkerboard.xml")
+    p.add_argument("--volume", help="carving volume xmin,ymin,zmin,xmax,ymax,zmax in metres "
+                   "(default: around the silhouettes' triangulated centre, cut to what every "
+                   "camera sees)")
+    p.add_argument("--frames", type=_frames, metavar="A:B",
+                   help="frame range (of those that decode; default: all)")
+    p.add_argument("--fps", type=positive_float, help="frame rate (default: the first video's)")
+    p.add_argument("--codec", choices=("avi", "mp4", "png"), default="avi",
+                   help="how the capture stores frames: avi (lossless FFV1), mp4, png")
+    p.add_argument("--subject", default="subject", help="the subject's name")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
+    p.add_argument("--out", type=Path, required=True, metavar="CAPTURE",
+                   help="the capture directory to write")
+
     p = _command(sub, "reconstruct", "silhouettes and voxel visual hulls of a capture")
     p.add_argument("capture", type=Path, help="the capture directory")
     _recon_args(p)
@@ -324,15 +374,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, metavar="TRACK",
                    help="the track file to write, with its .json sidecar (default: in the "
                         "capture's derived/ folder; the path is printed)")
+    p.add_argument("--height", type=positive_float,
+                   help="the subject's standing height in metres, for the exported skeleton "
+                        "(default: the mocap's, else the hull's)")
     _recon_args(p, of_bank=True)
     p.add_argument("--rrd", type=Path, metavar="FILE",
-                   help="a rerun recording of the track (needs the capture's mocap)")
+                   help="a rerun recording of the track (error curves when the capture has mocap)")
 
     p = _command(sub, "evaluate", "errors of a track against the capture's mocap")
     p.add_argument("track", type=Path, help="the track file (track --out)")
     p.add_argument("--json", action="store_true",
                    help="print the report as one JSON object on stdout (the summary goes to "
                         "stderr)")
+
+    # issue 12 §4: the tracked motion in world coordinates (tools/io/motion_export.py)
+    p = _command(sub, "export", "a track's motion in world coordinates: BVH, CSV or JSON")
+    p.add_argument("track", type=Path, help="the track file (track --out)")
+    p.add_argument("--format", choices=("bvh", "csv", "json"),
+                   help="output format (default: from the --out suffix)")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the file to write")
 
     p = _command(sub, "experiment", "the paper's experiment (Tables 1, 2, Fig. 14)")
     p.add_argument("--data", type=Path, default=None,

@@ -87,6 +87,30 @@ def cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_import(args: argparse.Namespace) -> int:
+    # issue 12 §1; the steps and the sanity report are logged by tools/studio_import
+    from hulltrack.tools.studio_import import import_recording
+    from hulltrack.tools.studio_import.board import parse_board
+    from hulltrack.tools.studio_import.sources import parse_camera_files
+    from hulltrack.tools.studio_import.volume import parse_volume
+
+    report = import_recording(
+        args.calibration, parse_camera_files(args.video, "--video"), args.out,
+        backgrounds=parse_camera_files(args.background, "--background"), units=args.units,
+        up=args.up, volume=parse_volume(args.volume) if args.volume else None, fmt=args.format,
+        frames=args.frames, fps=args.fps, codec=args.codec, subject=args.subject,
+        overwrite=args.overwrite, scale=args.scale,
+        checkerboards=parse_camera_files(args.checkerboard, "--checkerboard"),
+        board=parse_board(args.board) if args.board else None)
+    failed = [c["check"] for c in report.checks if not c["ok"]]
+    log.info("wrote capture %s: %d frames of %d cameras, units %s, up %s, volume %s; sanity: %s",
+             args.out, report.frames[1] - report.frames[0], len(report.cameras), report.units,
+             report.up, report.volume,
+             "all checks passed" if not failed else "check " + ", ".join(failed))
+    logs.result(str(args.out))
+    return 0
+
+
 def cmd_reconstruct(args: argparse.Namespace) -> int:
     cap = Capture.open(args.capture)
     hulls = pipeline.reconstruct(cap, _recon_settings(args), rrd=args.rrd,
@@ -138,15 +162,12 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_track(args: argparse.Namespace) -> int:
-    if args.rrd is not None and Capture.open(args.capture).motion() is None:
-        # refused before tracking, not after it (the recording draws the errors to mocap)
-        raise UserError(f"{args.capture}: --rrd needs the capture's mocap ground truth "
-                        "(mocap/motion.npz)")
     out = args.out or pipeline.default_track_path(args.capture, args.bank, args.method,
                                                   args.particles, args.seed)
     result = pipeline.track(args.capture, args.bank, method=args.method,
                             particles=args.particles, seed=args.seed,
-                            recon=_recon_asked(args) or None, out=out, rrd=args.rrd)
+                            recon=_recon_asked(args) or None, out=out, rrd=args.rrd,
+                            height=args.height)
     note = pipeline.respread_message(result)
     if note:
         log.info(note)
@@ -175,6 +196,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    # issue 12 §4: a track's world motion through tools/io/motion_export.py
+    from hulltrack.tools.io.motion_export import EXPORT_FORMATS, export_motion
+    from hulltrack.tools.io.track_file import load_track, load_world
+
+    fmt = args.format or args.out.suffix.lstrip(".").lower()
+    if fmt not in EXPORT_FORMATS:
+        raise UserError(f"{args.out}: give --format ({', '.join(EXPORT_FORMATS)}); the "
+                         "suffix does not say")
+    result, world = load_track(args.track), load_world(args.track)
+    if world is None:
+        raise UserError(f"{args.track}: the track has no world motion (written before it "
+                         "was stored); run hulltrack track again")
+    export_motion(fmt, args.out, world, result.poses,
+                  meta={"track": str(args.track), "method": result.method})
+    log.info("wrote %s: %d frames at %g fps, %s, skeleton from the %s", args.out,
+             result.n_frames, world.fps, fmt, world.skeleton_source)
+    logs.result(str(args.out))
+    return 0
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick, sets=args.sets,
                    protocol=args.protocol, jobs=args.jobs)
@@ -189,7 +231,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
-    "synth": cmd_synth, "reconstruct": cmd_reconstruct, "describe": cmd_describe,
+    "synth": cmd_synth, "import": cmd_import, "reconstruct": cmd_reconstruct,
+    "describe": cmd_describe,
     "train": cmd_train, "track": cmd_track, "evaluate": cmd_evaluate,
-    "experiment": cmd_experiment, "demo": cmd_demo,
+    "export": cmd_export, "experiment": cmd_experiment, "demo": cmd_demo,
 }
