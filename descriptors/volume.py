@@ -240,5 +240,23 @@ def descriptor_images(
             f[..., n_bins:].reshape(*lead, n_height, n_azimuth))
 
 
+def azimuth_shifts(feature: np.ndarray, shifts: np.ndarray | Sequence[int],
+                   n_height: int = N_HEIGHT, n_azimuth: int = N_AZIMUTH) -> np.ndarray:
+    """(S, F) the descriptor of the hull turned about its centre line by ``s`` azimuth
+    divisions (s * 360 / n_azimuth degrees counter-clockwise) for every s of ``shifts``.
+
+    The centre line passes through the body's median (x, y) and the bins are measured
+    counter-clockwise from +x, so turning the subject by a whole number of divisions is an
+    exact cyclic shift of both images along their azimuth axis: division k moves to k + s
+    (issue 12 §3, the tracked heading).
+    """
+    counts, dists = descriptor_images(feature, n_height, n_azimuth)
+    s = np.asarray(shifts, dtype=np.int64).reshape(-1)
+    src = (np.arange(n_azimuth)[None, :] - s[:, None]) % n_azimuth  # (S, n_azimuth)
+    c = counts[:, src].transpose(1, 0, 2)  # (S, n_height, n_azimuth)
+    d = dists[:, src].transpose(1, 0, 2)
+    return np.concatenate([c.reshape(len(s), -1), d.reshape(len(s), -1)], axis=1)
+
+
 # INTERFACES.md names the normalizer beside the descriptor
 from hulltrack.descriptors.normalize import VOLUME_GROUPS, FeatureNormalizer  # noqa: F401

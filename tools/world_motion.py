@@ -8,8 +8,9 @@ and the heading that go with a track's root-relative, heading-free joint rotatio
 - Root: x, y the centroid of the hull's occupied voxels (frames with an empty hull take the
   nearest frame's); z the height at which the pose's lowest joint clears the floor by the
   body's ankle height (motion/procedural.py ``BodyParams.ankle_ratio``).
-- Heading: zeros, the tracker's poses being heading-free until it estimates the heading
-  (issue 12 §3); ``WorldTrack.heading`` is where it goes.
+- Heading: the tracked heading (``TrackerConfig(heading="track")``, tracker/heading.py:
+  degrees relative to the training captures', which treadmill placement turns to face +x),
+  in radians; zeros for a track whose heading was not tracked (the poses are heading-free).
 Pure: arrays in, a ``WorldTrack`` out.
 """
 
@@ -87,4 +88,6 @@ def world_track(result: TrackResult, hulls: HullSet, fps: float, motion: Motion 
     """The ``WorldTrack`` of a track of a capture (its hulls, frame rate and mocap if any)."""
     skeleton, source = subject_skeleton(motion, hulls, height)
     root = root_trajectory(hulls, result.poses, skeleton)
-    return WorldTrack(root, np.zeros(result.n_frames), skeleton, source, fps)
+    heading = (np.zeros(result.n_frames) if result.heading is None
+               else np.deg2rad(np.nan_to_num(np.asarray(result.heading, dtype=float))))
+    return WorldTrack(root, heading, skeleton, source, fps)

@@ -36,6 +36,7 @@ class EstimateCollector:
         self.log_scores = np.zeros((T, M))
         self.score_share = np.zeros((T, M))
         self.flags = np.zeros((3, T), dtype=bool)  # respread, observed, switched
+        self.heading = np.full(T, np.nan)
 
     def collect(self, t: int, e: FrameEstimate) -> None:
         self.poses[t], self.latent_mean[t], self.selected[t] = e.pose, e.latent_mean, e.selected
@@ -43,12 +44,14 @@ class EstimateCollector:
         self.counts[t], self.log_scores[t], self.score_share[t] = (e.counts, e.log_scores,
                                                                    e.score_share)
         self.flags[:, t] = e.respread, e.observed, e.switched
+        self.heading[t] = e.heading
 
     def fields(self) -> dict[str, Any]:
         return {"poses": self.poses, "latent_mean": self.latent_mean, "selected": self.selected,
                 "selected_action": self.selected_action, "counts": self.counts,
                 "log_scores": self.log_scores, "score_share": self.score_share,
-                "respread": self.flags[0], "observed": self.flags[1], "switched": self.flags[2]}
+                "respread": self.flags[0], "observed": self.flags[1], "switched": self.flags[2],
+                "heading": None if np.isnan(self.heading).all() else self.heading}
 
 
 class ParticleCollector:

@@ -14,7 +14,7 @@ import torch
 
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["ACTION_LABELS", "DIFFUSION_SCALES", "DTYPES", "ESTIMATES", "MODEL_MASSES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
+__all__ = ["ACTION_LABELS", "DIFFUSION_SCALES", "DTYPES", "ESTIMATES", "HEADINGS", "MODEL_MASSES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
            "TrackerConfig"]
 
 DIFFUSION_SCALES = ("step", "latent_spread", "dynamics_noise")
@@ -31,6 +31,9 @@ MODEL_MASSES = ("markov", "global")
 
 ACTION_LABELS = ("pose", "model")
 """How an independent bank's selected action is named (``TrackerConfig.action_label``)."""
+
+HEADINGS = ("fixed", "track")
+"""Whether the subject's heading is tracked (``TrackerConfig.heading``, ``tracker.heading``)."""
 
 ESTIMATES = ("selected", "mixture")
 """Step 4's pose (``TrackerConfig.estimate``)."""
@@ -108,6 +111,12 @@ class TrackerConfig:
         name theirs); "model" (the paper's): the selected model's name, which calls a
         walk-like pose on a walk-to-jog path in the jog model "jog" (CMU 08_08 walk in a CMU
         35 bank: M5 selection away from transitions 92 % with "model", 97-100 % with "pose").
+    heading : "fixed" (the paper's): the subject faces the training captures' way (a
+        treadmill); "track": the heading is tracked through the volume descriptor's azimuth
+        bins (``tracker.heading``), for a subject who faces any way, walks a curve or turns;
+        needs volume features.
+    heading_window : "track": candidate headings either side of the last frame's, in azimuth
+        divisions of 10 degrees.
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -132,6 +141,8 @@ class TrackerConfig:
     model_mass: str = "markov"
     estimate: str = "mixture"
     action_label: str = "pose"
+    heading: str = "fixed"
+    heading_window: int = 2
     switch_rate: float = 0.2
     min_share: float = 0.2
     dtype: str = "float32"
@@ -149,7 +160,7 @@ class TrackerConfig:
         for name, allowed in (("portal_rule", PORTAL_RULES), ("switch_score", SWITCH_SCORES),
                               ("spread_samples", SPREAD_SAMPLES),
                               ("model_mass", MODEL_MASSES), ("estimate", ESTIMATES),
-                              ("action_label", ACTION_LABELS)):
+                              ("action_label", ACTION_LABELS), ("heading", HEADINGS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:

@@ -154,13 +154,18 @@ class ModelLikelihood:
         x = torch.zeros(1, _latent_dim(self.pred), dtype=self.dtype, device=self.device)
         return int(torch.as_tensor(self.pred.feature_mean(x)).shape[1])
 
-    def _frame(self, f: np.ndarray) -> tuple[torch.Tensor, float]:
+    def _frame(self, f: np.ndarray) -> tuple[torch.Tensor, Any]:
+        """g = V^T (f - offset) and the out-of-span part: (r,), float for one feature (F,);
+        (S, r), (S,) float64 array for candidates (S, F)."""
         key = (id(f), f.shape)
         if self._f_key != key:
             r = np.asarray(f, dtype=np.float64) - self.offset
-            g = self.Vt @ r
+            g = r @ self.Vt.T
             self._g = torch.as_tensor(g, dtype=self.dtype, device=self.device)
-            self._c_perp = max(float(r @ r - g @ g), 0.0)
+            if r.ndim == 1:
+                self._c_perp = max(float(r @ r - g @ g), 0.0)
+            else:
+                self._c_perp = np.maximum((r * r).sum(1) - (g * g).sum(1), 0.0)
             self._f_key, self._f_ref = key, f  # keep f alive so its id stays unique
         return self._g, self._c_perp
 
@@ -179,23 +184,48 @@ class ModelLikelihood:
         """(P,) float64 log c of Eq. 1 for latent points x (P, d) of this model.
 
         ``f`` (F,) is the observed feature in normalized units; pass the same array object
-        for every model of a frame (its projection is computed once and cached).
+        for every model of a frame (its projection is computed once and cached). ``f`` (S, F)
+        holds S candidate observations of one frame (the hull turned by S headings,
+        ``descriptors.volume.azimuth_shifts``): each particle takes its best one.
         """
+        if np.ndim(f) == 2:
+            return self.log_c_candidates(x, f, w_v, w_o).max(axis=1)
         if not self.fused:
             mean, var = self.mean_and_variance(x)
             fo = torch.as_tensor(np.asarray(f), dtype=mean.dtype, device=mean.device)
             return log_likelihood(var, mean, fo, w_v, w_o).double().cpu().numpy()
         g, c_perp = self._frame(f)
+        v, var = self._solve(x)
+        d2 = (v.T @ self.B - g).square().sum(1)
+        logc = (-w_v * var - w_o * d2).double().cpu().numpy() - w_o * c_perp
+        return np.where(np.isfinite(logc), logc, -np.inf)
+
+    def log_c_candidates(self, x: torch.Tensor, f: np.ndarray, w_v: float = W_V,
+                         w_o: float = W_O) -> np.ndarray:
+        """(P, S) float64 log c of Eq. 1 of every particle for each of S candidate
+        observations ``f`` (S, F) of one frame (normalized units); -inf where non-finite.
+        One kernel and one triangular solve serve all S candidates."""
+        if not self.fused:
+            mean, var = self.mean_and_variance(x)
+            fo = torch.as_tensor(np.asarray(f), dtype=mean.dtype, device=mean.device)
+            d2 = torch.cdist(mean, fo).square()
+            logc = (-w_v * var[:, None] - w_o * d2).double().cpu().numpy()
+            return np.where(np.isfinite(logc), logc, -np.inf)
+        g, c_perp = self._frame(f)
+        v, var = self._solve(x)
+        d2 = torch.cdist(v.T @ self.B, g).square()  # (P, S)
+        logc = (-w_v * var[:, None] - w_o * d2).double().cpu().numpy() - w_o * c_perp[None, :]
+        return np.where(np.isfinite(logc), logc, -np.inf)
+
+    def _solve(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """v = L^{-1} k(X, x) (N, P) and the variance 1 - |v|^2 (P,) of the fused form."""
         x = x.to(dtype=self.dtype)
         n1 = (self.X * self.X).sum(1)
         n2 = (x * x).sum(1)
         sq = torch.addmm(n1[:, None] + n2[None, :], self.X, x.T, beta=1.0, alpha=-2.0)
         k = torch.exp(sq.clamp_min(0.0) * self.neg_half_inv_l2)  # (N, P) unit-amplitude RBF
         v = torch.linalg.solve_triangular(self.L, k, upper=False)
-        var = (1.0 - (v * v).sum(0)).clamp(0.0, 1.0)
-        d2 = (v.T @ self.B - g).square().sum(1)
-        logc = (-w_v * var - w_o * d2).double().cpu().numpy() - w_o * c_perp
-        return np.where(np.isfinite(logc), logc, -np.inf)
+        return v, (1.0 - (v * v).sum(0)).clamp(0.0, 1.0)
 
 
 def _latent_dim(pred: Any) -> int:

@@ -34,6 +34,7 @@ class FrameEstimate:
     particles: np.ndarray  # (P, d)
     particle_model: np.ndarray  # (P,)
     particle_logc: np.ndarray  # (P,) log c of Eq. 1 (0 on frames without evidence)
+    heading: float = float("nan")  # degrees (``tracker.heading``); NaN: not tracked
 
 
 _PARTICLE_FIELDS = ("particles", "particle_model", "particle_logc")
@@ -65,6 +66,8 @@ class TrackResult:
     particles : (T, P, d) float32 or None
     particle_model : (T, P) int16 or None
     particle_logc : (T, P) float32 or None
+    heading : (T,) float degrees about +z relative to the training captures' heading
+        (``TrackerConfig.heading="track"``), or None when the heading was not tracked
     """
 
     method: str
@@ -85,6 +88,7 @@ class TrackResult:
     particles: np.ndarray | None = None
     particle_model: np.ndarray | None = None
     particle_logc: np.ndarray | None = None
+    heading: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -137,4 +141,5 @@ class TrackResult:
             respread=d["respread"], observed=d["observed"], switched=d["switched"],
             config=dict(d.get("config") or {}),
             **{k: d.get(k) for k in _PARTICLE_FIELDS},
+            heading=None if d.get("heading") is None else np.asarray(d["heading"], dtype=float),
         )

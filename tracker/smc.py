@@ -72,6 +72,7 @@ import torch
 from hulltrack.motion.threads import torch_threads
 from hulltrack.tracker.collectors import Collector, EstimateCollector, ParticleCollector
 from hulltrack.tracker.config import TrackerConfig
+from hulltrack.tracker.heading import HeadingSearch
 from hulltrack.tracker.likelihood import normalize_log_weights, observation_ok
 from hulltrack.tracker.methods import METHODS
 from hulltrack.tracker.policies import OracleSelection, policies_for
@@ -115,6 +116,9 @@ class MultiModelFilter:
         self.models, self.M, self.d = self.ssm.models, self.ssm.M, self.ssm.d
         self.feature_dim = self.ssm.feature_dim
         self.P = self.config.n_particles
+        self.heading = (HeadingSearch(bank.normalize, self.feature_dim,
+                                      self.config.heading_window)
+                        if self.config.heading == "track" else None)
         self.oracle = None if oracle is None else np.asarray(oracle, dtype=np.int64)
         if self.oracle is not None and np.any(self.oracle >= self.M):
             raise ValueError(f"oracle model indices must be < {self.M} (-1: no model)")
@@ -131,13 +135,17 @@ class MultiModelFilter:
         self.last_pose: np.ndarray | None = None
         self.last_latent: np.ndarray | None = None
         self.policies = policies_for(self.spec, self.config, self.oracle, n_models=self.M)
+        self.last_heading = np.nan
+        if self.heading is not None:
+            self.heading.reset()
 
     def _observation(self, feature: np.ndarray | None) -> np.ndarray | None:
         if feature is None:
             return None
-        f = np.asarray(feature, dtype=np.float64).reshape(-1)
-        if f.shape[0] != self.feature_dim:
-            raise ValueError(f"frame {self.t}: feature of {f.shape[0]} values, the bank's "
+        f = np.asarray(feature, dtype=np.float64)
+        f = f.reshape(-1) if f.ndim < 2 else f  # (S, F): candidates (``tracker.heading``)
+        if f.shape[-1] != self.feature_dim:
+            raise ValueError(f"frame {self.t}: feature of {f.shape[-1]} values, the bank's "
                              f"models predict {self.feature_dim}")
         return f if np.all(np.isfinite(f)) else None
 
@@ -229,6 +237,15 @@ class MultiModelFilter:
                 pose = self._mixture_pose(sel, pose, share, x, mid, logc)
         else:  # no evidence: hold the previous estimate
             pose, xbar = self.last_pose, self.last_latent
+        heading = self.last_heading
+        if self.heading is not None:
+            if respread:
+                self.heading.reset()
+            if evidence and f is not None and f.ndim == 2:
+                k = self.ssm.bounds(mid)
+                heading = self.heading.update(self.models[sel].obs, x[k[sel]:k[sel + 1]], f,
+                                              self.config.w_v, self.config.w_o)
+        self.last_heading = heading
         switched = self.selected >= 0 and sel != self.selected
         self.logw_next = self.policies.next_log_weights(logc, mid, sel, evidence)
         self.x, self.mid = x, mid
@@ -240,7 +257,7 @@ class MultiModelFilter:
             score_share=np.asarray(share, dtype=np.float64), respread=respread,
             observed=f is not None, switched=bool(switched),
             particles=x.detach().cpu().numpy().astype(np.float32), particle_model=mid,
-            particle_logc=logc.astype(np.float32),
+            particle_logc=logc.astype(np.float32), heading=float(heading),
         )
 
 
@@ -296,7 +313,12 @@ def track(
     everyone = [*kept, *collectors]
     with torch_threads(flt.config.num_threads):
         for t in range(T):
-            e = flt.step(Fn[t] if ok[t] else None)
+            if not ok[t]:
+                e = flt.step(None)
+            elif flt.heading is not None:  # the frame turned by each candidate heading
+                e = flt.step(flt.heading.candidates(F[t]))
+            else:
+                e = flt.step(Fn[t])
             for c in everyone:
                 c.collect(t, e)
             if progress is not None:

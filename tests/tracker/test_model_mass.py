@@ -102,7 +102,7 @@ def test_global_mass_is_the_papers_m5(fake):
 
 def test_mixture_equals_selected_when_one_model_holds_the_mass(fake):
     bank, F, _, _ = fake
-    base = dict(n_particles=100, model_mass="global")
+    base = {"n_particles": 100, "model_mass": "global"}
     a = track(bank, F[:30], "M5", TrackerConfig(estimate="selected", **base), seed=4)
     b = track(bank, F[:30], "M5", TrackerConfig(estimate="mixture", **base), seed=4)
     one = a.score_share.max(axis=1) > 1 - 1e-9
@@ -115,8 +115,9 @@ def test_mixture_equals_selected_when_one_model_holds_the_mass(fake):
 
 
 def test_pose_labels_name_path_samples_by_the_nearer_end():
-    from hulltrack.motion.bank.portals import PathRecord
     from types import SimpleNamespace
+
+    from hulltrack.motion.bank.portals import PathRecord
     from hulltrack.motion.bank.records import ModelBank
 
     rec = PathRecord(id=0, source="walk", target="jog", i=3, j=5, n_synth=4, model=1,
@@ -129,9 +130,9 @@ def test_pose_labels_name_path_samples_by_the_nearer_end():
     assert labels.tolist() == ["jog", "jog", "walk", "walk", "jog", "jog"]
 
 
-@pytest.mark.parametrize("bad", [dict(switch_rate=0.0), dict(switch_rate=0.5),
-                                 dict(min_share=1.5), dict(model_mass="x"),
-                                 dict(estimate="x"), dict(action_label="x")])
+@pytest.mark.parametrize("bad", [{"switch_rate": 0.0}, {"switch_rate": 0.5},
+                                 {"min_share": 1.5}, {"model_mass": "x"},
+                                 {"estimate": "x"}, {"action_label": "x"}])
 def test_config_refuses(bad):
     with pytest.raises(ValueError):
         TrackerConfig(**bad)

@@ -120,6 +120,8 @@ def save_track(result: TrackResult, path: str | Path, world: WorldTrack | None =
     }
     if result.has_particles:
         arrays.update({k: d[k] for k in _PARTICLES})
+    if result.heading is not None:  # the tracked heading (degrees), optional: older readers skip it
+        arrays["heading"] = np.asarray(result.heading, dtype=np.float64)
     if world is not None:
         arrays.update(_world_arrays(world))
     return save_npz(path, compressed=False, **arrays)
@@ -144,6 +146,8 @@ def load_track(path: str | Path) -> TrackResult:
             if bool(z["has_particles"]):
                 names += _PARTICLES
             d = {k: z[k] for k in names}
+            if "heading" in z.files:
+                d["heading"] = z["heading"]
             d["config"] = json.loads(str(z["config"]))
         return TrackResult.from_dict(d)
     except TrackFormatError:
