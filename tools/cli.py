@@ -374,6 +374,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, metavar="TRACK",
                    help="the track file to write, with its .json sidecar (default: in the "
                         "capture's derived/ folder; the path is printed)")
+    p.add_argument("--heading", choices=("fixed", "track"), default="fixed",
+                   help="track: follow a subject who faces any way, walks a curve or turns "
+                        "(volume banks; the heading goes into the track and the export); "
+                        "fixed: the training captures' heading, as on a treadmill (the paper)")
     p.add_argument("--height", type=positive_float,
                    help="the subject's standing height in metres, for the exported skeleton "
                         "(default: the mocap's, else the hull's)")

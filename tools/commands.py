@@ -167,7 +167,7 @@ def cmd_track(args: argparse.Namespace) -> int:
     result = pipeline.track(args.capture, args.bank, method=args.method,
                             particles=args.particles, seed=args.seed,
                             recon=_recon_asked(args) or None, out=out, rrd=args.rrd,
-                            height=args.height)
+                            height=args.height, heading=args.heading)
     note = pipeline.respread_message(result)
     if note:
         log.info(note)
@@ -183,6 +183,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     lines = [f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames"]
     lines += [f"  {action:>16}: {rms:.1f} mm"
               for action, rms in report.get("per_action_rms_mm", {}).items()]
+    if report.get("heading_error_deg") is not None:
+        h = report["heading_error_deg"]
+        lines.append(f"heading error: median {h['median']:.1f} deg, RMS {h['rms']:.1f} deg")
     if report.get("selection_accuracy") is not None:
         lines.append(f"selected model = true action on "
                      f"{100 * report['selection_accuracy']:.1f}% of frames")

@@ -57,7 +57,12 @@ from hulltrack.tools.training_data import TrainingAction, action_data, join_clip
 from hulltrack.tools.world_motion import world_track
 from hulltrack.tracker import TrackerConfig, TrackResult
 from hulltrack.tracker import track as run_filter
-from hulltrack.tracker.metrics import action_accuracy, per_action_rms_mm, pose_error
+from hulltrack.tracker.metrics import (
+    action_accuracy,
+    heading_error_deg,
+    per_action_rms_mm,
+    pose_error,
+)
 
 __all__ = ["DEFAULT_RECON", "DEFAULT_VOLUME", "FeatureSet", "HullSet", "ReconSettings",
            "capture_features", "capture_volume", "default_track_path", "describe", "evaluate",
@@ -386,7 +391,7 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
           recon: ReconSettings | Mapping[str, Any] | None = None, out: Path | None = None,
           rrd: Path | None = None, progress: bool = True, compare: Sequence[Path] = (),
           keep_particles: bool | None = None, oracle: bool = False,
-          height: float | None = None) -> TrackResult:
+          height: float | None = None, heading: str = "fixed") -> TrackResult:
     """Track a capture with a bank (Sec. 4.1); returns the TrackResult.
 
     The features are computed with the bank's own reconstruction settings, so that the
@@ -402,6 +407,8 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     trajectory from the hulls, heading, the subject's skeleton, fps; ``height``: the
     subject's standing height in metres when the capture has no mocap, else the hull's).
     A capture without mocap tracks and records as one with it, less the truth.
+    ``heading``: "track" follows a subject who faces any way or turns (``tracker.heading``,
+    volume banks), "fixed" (the paper's) assumes the training captures' heading.
     """
     if method not in registry.METHODS:
         raise UserError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
@@ -418,7 +425,7 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     keep = rrd is not None if keep_particles is None else keep_particles
     try:
         result = run_filter(bank, raw, method=method,
-                            config=TrackerConfig(n_particles=particles), seed=seed,
+                            config=TrackerConfig(n_particles=particles, heading=heading), seed=seed,
                             progress=bar.tick, keep_particles=keep, oracle=hold)
     finally:
         bar.finish()
@@ -480,6 +487,11 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None) -
               "rms_mm": float(err.rms_mm), "per_frame_mm": err.per_frame_mm.tolist(),
               "respread_frames": int(np.sum(result.respread)),
               "selection_accuracy": None, "selection_accuracy_away": None}
+    if result.heading is not None:  # the tracked heading against the mocap's pelvis yaw
+        herr = heading_error_deg(result.heading, truth.poses)
+        report["heading_error_deg"] = {"median": float(np.nanmedian(herr)),
+                                       "rms": float(np.sqrt(np.nanmean(herr ** 2))),
+                                       "max": float(np.nanmax(herr))}
     labels = cap.labels or truth.labels
     if labels:
         report["per_action_rms_mm"] = per_action_rms_mm(err, labels)

@@ -20,12 +20,14 @@ from hulltrack.motion.skeleton import (
     POSE_DIM,
     Skeleton,
     forward_kinematics,
+    heading,
     remove_heading,
 )
 
 __all__ = [
     "PoseError",
     "action_accuracy",
+    "heading_error_deg",
     "per_action_rms_mm",
     "per_frame_error_mm",
     "pose_error",
@@ -156,3 +158,14 @@ def per_action_rms_mm(err: PoseError, true_labels: Sequence[str]) -> dict[str, f
         raise ValueError(f"{len(lab)} labels for {len(err.per_frame_mm)} frames")
     sq = np.mean(np.sum((err.est_positions - err.true_positions) ** 2, axis=2), axis=1)
     return {str(a): float(1000.0 * np.sqrt(sq[lab == a].mean())) for a in np.unique(lab)}
+
+
+def heading_error_deg(est_heading_deg: np.ndarray, true_poses: np.ndarray) -> np.ndarray:
+    """(T,) |estimated - true| heading in degrees, wrapped to [0, 180]: the tracked heading
+    (``TrackResult.heading``) against the pelvis yaw of the true poses (``heading``); NaN
+    where the estimate is NaN (no evidence)."""
+    est = np.asarray(est_heading_deg, dtype=np.float64).reshape(-1)
+    true = np.degrees(heading(np.asarray(true_poses, dtype=np.float64)))
+    if est.shape != true.shape:
+        raise ValueError(f"{len(est)} headings for {len(true)} true poses")
+    return np.abs((est - true + 180.0) % 360.0 - 180.0)

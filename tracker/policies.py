@@ -16,6 +16,7 @@ reference of recent fits), so the loop builds a new set for every track.
 
 from __future__ import annotations
 
+import itertools
 from collections import deque
 from dataclasses import dataclass
 
@@ -201,7 +202,7 @@ class Pruning:
             logw[logw < np.max(logw) + np.log(self.ratio)] = -np.inf
             return
         b = np.searchsorted(mid, np.arange(int(mid.max(initial=-1)) + 2), side="left")
-        for lo, hi in zip(b[:-1], b[1:]):
+        for lo, hi in itertools.pairwise(b):
             if hi > lo:
                 seg = logw[lo:hi]
                 seg[seg < np.max(seg) + np.log(self.ratio)] = -np.inf
