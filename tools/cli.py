@@ -6,6 +6,7 @@
     hulltrack train        captures of actions -> a model bank
     hulltrack track        capture + bank -> poses per frame
     hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy
+    hulltrack batch        any of the above stages on many captures (Dask)
     hulltrack experiment   the paper's Tables 1 and 2 on real mocap
     hulltrack demo         everything above on the built-in procedural studio
 """
@@ -136,6 +137,37 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="errors of a track against the capture's mocap")
     p.add_argument("track", type=Path)
     p.add_argument("--json", action="store_true", help="end with one JSON object")
+
+    # ---- batch (issue 15): the stages above on many captures, on Dask
+    p = sub.add_parser("batch", help="reconstruct / describe / track / evaluate many captures on "
+                                     "Dask (an embedded LocalCluster, or --scheduler)")
+    p.add_argument("captures", nargs="*", help="capture directories or globs ('data/**/take*')")
+    p.add_argument("--list", type=Path, action="append", default=[], metavar="FILE",
+                   help="a file of capture paths or globs, one a line (repeatable)")
+    p.add_argument("--stages", default="reconstruct,describe",
+                   help="comma-separated, run in the order reconstruct,describe,track,evaluate "
+                        "(default reconstruct,describe; track and evaluate need --bank)")
+    p.add_argument("--bank", type=Path, help="bank of the track stage (its settings then make "
+                                             "the hulls and features)")
+    p.add_argument("--method", choices=registry.METHODS, default="M5")
+    p.add_argument("--particles", type=int, default=500)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default=None,
+                   help="describe's feature (volume; with --bank: the bank's)")
+    p.add_argument("--camera", help="view of the shape contexts (first camera; with --bank: "
+                                    "the bank's)")
+    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=None,
+                   help="volume descriptor units (subject; with --bank: the bank's)")
+    _recon_args(p, of_bank=True)
+    p.add_argument("--skip-bad-frames", action="store_true",
+                   help="reconstruct and describe: skip unreadable frames")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="attach to a running Dask scheduler (tcp://host:8786) instead of "
+                        "starting a LocalCluster")
+    p.add_argument("--workers", type=int, default=None,
+                   help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--out", type=Path, default=Path("batch_out"),
+                   help="folder of summary.json and summary.md (batch_out)")
 
     p = sub.add_parser("experiment", help="the paper's experiment (Tables 1, 2, Fig. 14)")
     p.add_argument("--data", type=Path, default=None, help="shared data (../shared/data)")

@@ -144,6 +144,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    """``hulltrack batch`` (issue 15); exit code 1 when a capture failed."""
+    from hulltrack.tools.batch import run_batch
+    from hulltrack.tools.batch.inputs import resolve_captures
+    from hulltrack.tools.batch.tasks import resolve_settings
+
+    captures = resolve_captures(args.captures, args.list)
+    if not captures:
+        raise ValueError("batch: no captures given (paths, globs or --list FILE)")
+    settings = resolve_settings(args.bank, _recon_asked(args), args.skip_bad_frames,
+                                args.feature, args.camera, args.volume_norm, args.method,
+                                args.particles, args.seed)
+    result = run_batch(captures, [s.strip() for s in args.stages.split(",") if s.strip()],
+                       settings, out=args.out, scheduler=args.scheduler, workers=args.workers)
+    s = result.summary
+    print(f"batch: {len(s['captures']) - s['failed']} of {len(s['captures'])} captures done in "
+          f"{s['seconds']:.1f} s; peak memory per worker {s['peak_rss_mb'] or 0:.0f} MB; wrote "
+          f"{args.out / 'summary.json'}, {args.out / 'summary.md'}")
+    return result.exit_code
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick,
                    sets=None if args.sets is None else [int(s) for s in args.sets.split(",")],
@@ -160,4 +181,5 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "synth": cmd_synth, "reconstruct": cmd_reconstruct, "describe": cmd_describe,
     "train": cmd_train, "track": cmd_track, "evaluate": cmd_evaluate,
     "experiment": cmd_experiment, "demo": cmd_demo,
+    "batch": cmd_batch,
 }
