@@ -16,7 +16,18 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["PINNED_ENV", "dashboard_link", "default_workers", "open_client"]
+__all__ = ["PINNED_ENV", "WORKER_CONFIG", "dashboard_link", "default_workers", "open_client"]
+
+WORKER_CONFIG = {
+    # Dask's default (65536) makes glibc hand every freed block above 64 KB back to the
+    # kernel: the carving allocates and frees ~10 MB arrays per frame, and each one then
+    # page-faults in fresh memory. Measured on a 32-frame capture: 13.4 s of CPU in a worker
+    # with the default, 4.2 s without, 3.7 s in a plain process.
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    # the statistical profiler samples every task's stack under the GIL; nobody reads it
+    "distributed.worker.profile.enabled": False,
+}
+"""The Dask settings of the embedded cluster's workers."""
 
 PINNED_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
               "NUMEXPR_NUM_THREADS": "1", "VECLIB_MAXIMUM_THREADS": "1"}
@@ -50,9 +61,12 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise ValueError(f"a batch needs at least one worker, got {n}")
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=":0", env=dict(PINNED_ENV),
-                      silence_logs=logging.ERROR if quiet else logging.WARNING) as cluster, \
+    import dask
+
+    with dask.config.set(WORKER_CONFIG), \
+            LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                         dashboard_address=":0", env=dict(PINNED_ENV),
+                         silence_logs=logging.ERROR if quiet else logging.WARNING) as cluster, \
             Client(cluster) as client:
         yield client
 

@@ -49,9 +49,9 @@ def format_markdown(summary: Mapping) -> str:
     failed = sum(r["status"] == "failed" for r in rows)
     lines = [f"# Batch: {len(rows)} captures, {failed} failed",
              "",
-             f"Stages {', '.join(summary['stages'])}; {summary['workers']} worker(s); "
-             f"{summary['seconds']:.1f} s wall; peak memory per worker "
-             f"{_cell(summary.get('peak_rss_mb'), '{:.0f}')} MB.",
+             (f"Stages {', '.join(summary['stages'])}; {summary['workers']} worker(s); "
+              f"{summary['seconds']:.1f} s wall; peak memory per worker "
+              f"{_cell(summary.get('peak_rss_mb'), '{:.0f}')} MB."),
              "",
              "| capture | status | frames | re-spreads | RMS (mm) | seconds | cached | error |",
              "|---|---|---|---|---|---|---|---|"]

@@ -156,7 +156,7 @@ def _describe(capture: Path, s: BatchSettings) -> dict:
     where = pipeline.feature_entry(cap, hull, s.feature, camera or cap.cameras[0].name,
                                    s.volume_norm)
     done = where.file("features.npz").is_file()
-    fs, hulls = pipeline.describe(cap, s.recon, feature=s.feature, camera=camera,
+    _, hulls = pipeline.describe(cap, s.recon, feature=s.feature, camera=camera,
                                   progress=False, skip_bad_frames=s.skip_bad_frames,
                                   volume_norm=s.volume_norm)
     return {"frames": len(hulls), "feature": s.feature, "cached": done}

@@ -1,52 +1,90 @@
-"""The experiment's independent steps run side by side: ``Workers`` maps a job over its calls
-in ``jobs`` worker processes (1: in this process, one after the other).
+"""The experiment's steps as one Dask graph: ``Workers`` submits each job with the jobs it
+waits for, and gathers results (``--jobs`` worker processes; 1: in this process, each job
+run as it is submitted, in submission order, with no cluster).
 
 Each step the runner hands over (rendering and describing a capture, training a bank,
 tracking a sequence, a model floor) reads its inputs from files and writes its own outputs,
 and is seeded by its own name, so its result does not depend on the order, the process or
-the number of workers. Workers are spawned (not forked): torch and Open3D start cleanly.
+the number of workers. With more than one job the steps run on an embedded
+``distributed.LocalCluster`` (``tools/batch/cluster.py``: one single-threaded, BLAS-pinned
+worker process per job), or on the cluster of ``scheduler``: a bank starts as soon as its
+training captures are described, a track as soon as its bank is trained.
 """
 
 from __future__ import annotations
 
-import multiprocessing
+import contextlib
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any, Self
 
-__all__ = ["Workers"]
+__all__ = ["Job", "Workers"]
+
+
+class Job:
+    """A job run in this process as it is submitted (an exception propagates at once, as a
+    loop over the calls would raise it): its value."""
+
+    def __init__(self, fn: Callable[..., Any], args: tuple) -> None:
+        self._value = fn(*args)
+
+    def exception(self) -> None:
+        return None
+
+    def result(self) -> Any:
+        return self._value
+
+
+def _call(fn: Callable[..., Any], args: tuple, *after: Any) -> Any:
+    """``fn(*args)`` once the jobs ``after`` are done (Dask passes their results, unused)."""
+    return fn(*args)
 
 
 class Workers:
-    """A pool of ``jobs`` worker processes for the length of a ``with`` block.
+    """The experiment's engine for the length of a ``with`` block.
 
-    ``map(fn, calls)``: ``fn(*call)`` for every call, the results in the calls' order; the
-    first exception of a call is raised (the other calls still finish first).
+    ``submit(fn, *args, after=jobs)``: a job ``fn(*args)`` that starts once the jobs
+    ``after`` have finished; ``gather(jobs)``: their results in order, the first exception
+    raised once all of them are done (in this process: raised by ``submit`` at once); ``map(fn, calls)``: both, for independent calls.
     """
 
-    def __init__(self, jobs: int) -> None:
+    def __init__(self, jobs: int, scheduler: str | None = None) -> None:
         if int(jobs) < 1:
             raise ValueError(f"the experiment needs at least one job, got {jobs}")
         self.jobs = int(jobs)
-        self._pool: ProcessPoolExecutor | None = None
+        self.scheduler = scheduler
+        self._client: Any = None
+        self._stack = contextlib.ExitStack()
+
+    @property
+    def parallel(self) -> bool:
+        """True when the jobs run in worker processes (not in this one)."""
+        return self.jobs > 1 or self.scheduler is not None
 
     def __enter__(self) -> Self:
-        if self.jobs > 1:
-            self._pool = ProcessPoolExecutor(self.jobs,
-                                             mp_context=multiprocessing.get_context("spawn"))
+        if self.parallel:
+            from hulltrack.tools.batch.cluster import open_client
+
+            self._client = self._stack.enter_context(open_client(self.scheduler, self.jobs))
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(cancel_futures=True)
-            self._pool = None
+        self._client = None
+        self._stack.close()
 
-    def map(self, fn: Callable[..., Any], calls: Sequence[tuple]) -> list[Any]:
-        if self._pool is None:
-            return [fn(*call) for call in calls]
-        futures = [self._pool.submit(fn, *call) for call in calls]
-        errors = [f.exception() for f in futures]
-        first = next((e for e in errors if e is not None), None)
+    def submit(self, fn: Callable[..., Any], *args: Any, after: Sequence[Any] = ()) -> Any:
+        if self._client is None:
+            return Job(fn, args)  # in submission order: what it waits for has already run
+        return self._client.submit(_call, fn, args, *after, pure=False)
+
+    def gather(self, jobs: Sequence[Any]) -> list[Any]:
+        if self._client is not None:
+            from distributed import wait
+
+            wait(list(jobs))
+        first = next((e for e in (j.exception() for j in jobs) if e is not None), None)
         if first is not None:
             raise first
-        return [f.result() for f in futures]
+        return [j.result() for j in jobs]
+
+    def map(self, fn: Callable[..., Any], calls: Sequence[tuple]) -> list[Any]:
+        return self.gather([self.submit(fn, *call) for call in calls])

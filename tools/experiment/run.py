@@ -12,8 +12,11 @@ floors (the error budget, issue 11 section 1). Each figure becomes a ``Record``;
 a partial run leaves its tables.
 
 The pipeline's stages are called here and only here, in the jobs ``_prepare``, ``_train``,
-``_track`` and ``_model_floor``, which ``jobs.Workers`` runs side by side (``--jobs``): per
-set, first every capture, then every bank, then every track and floor.
+``_track`` and ``_model_floor``, which ``jobs.Workers`` runs side by side (``--jobs``) as one
+Dask graph per set: a bank waits only for its own training captures, a track and a floor
+only for their bank and their test capture, so banks train while other captures are still
+rendered and tracks run while other banks still train. A phase's wall time is the time from
+the end of the phase before it to the end of its own last job.
 """
 
 from __future__ import annotations
@@ -183,9 +186,9 @@ def _model_floor(bank: Path, capture: Path, labels: tuple[str, ...]) -> tuple[np
 # --------------------------------------------------------------------------- one set
 def _render_set(run: _Run, s: ExperimentSet, trainings: list[Training]
                 ) -> tuple[dict[Training, dict[str, list[Path]]], dict[str, Path],
-                           list[SequenceInfo]]:
-    """Every training clip's and test sequence's capture (rendered and described by the
-    workers), and the sequences' infos."""
+                           list[SequenceInfo], dict[Path, object]]:
+    """Every training clip's and test sequence's capture (submitted to the workers: the
+    job that renders and describes each, by path), and the sequences' infos."""
     jobs: dict[Path, tuple] = {}
     train_caps: dict[Training, dict[str, list[Path]]] = {}
     for training in trainings:
@@ -207,10 +210,15 @@ def _render_set(run: _Run, s: ExperimentSet, trainings: list[Training]
                   for c, o in zip(q.clips, built["offsets"])),
             tuple(tuple(w) for w in built["windows"]), built["transition_frames"],
             str(path), tuple(motion.labels)))
-    for synth_s, describe_s in run.workers.map(_prepare, list(jobs.values())):
+    prepared = {path: run.workers.submit(_prepare, *call) for path, call in jobs.items()}
+    return train_caps, test_caps, infos, prepared
+
+
+def _prepared(run: _Run, prepared: dict[Path, object]) -> None:
+    """Wait for every capture of a set; their seconds go to ``run.work``."""
+    for synth_s, describe_s in run.workers.gather(list(prepared.values())):
         run.work["synthesize"] += synth_s
         run.work["reconstruct+describe"] += describe_s
-    return train_caps, test_caps, infos
 
 
 def _nearest_poses(n: int, protocol: str, groups: dict[Training, list[Sequence]],
@@ -239,20 +247,30 @@ class _Group:
     sequences: tuple[Sequence, ...]
 
 
-def _train_banks(run: _Run, s: ExperimentSet, groups: list[_Group],
-                 train_caps: dict[Training, dict[str, list[Path]]]
-                 ) -> dict[_Group, dict[str, Path]]:
-    """The three banks of every group (by the workers); their times go to ``run.learning``."""
-    calls, where = [], []
+def _submit_banks(run: _Run, s: ExperimentSet, groups: list[_Group],
+                  train_caps: dict[Training, dict[str, list[Path]]],
+                  prepared: dict[Path, object]) -> dict[tuple[_Group, str], object]:
+    """The job training each of the three banks of every group, after its captures'."""
+    jobs = {}
     for g in groups:
+        after = [prepared[p] for ps in train_caps[g.training].values() for p in ps]
         for kind in BANK_KINDS:
-            calls.append((run.ctx, train_caps[g.training],
-                          run.bank_dir(s.number, g.training, g.feature, kind), kind, g.feature))
-            where.append((g, kind))
-    print(f"set {s.number}: training {len(calls)} banks "
+            jobs[(g, kind)] = run.workers.submit(
+                _train, run.ctx, train_caps[g.training],
+                run.bank_dir(s.number, g.training, g.feature, kind), kind, g.feature,
+                after=after)
+    print(f"set {s.number}: training {len(jobs)} banks "
           f"({', '.join(dict.fromkeys(f'{g.protocol} {g.feature}' for g in groups))})")
+    return jobs
+
+
+def _train_banks(run: _Run, s: ExperimentSet, groups: list[_Group],
+                 train_caps: dict[Training, dict[str, list[Path]]],
+                 jobs: dict[tuple[_Group, str], object]) -> dict[_Group, dict[str, Path]]:
+    """The three banks of every group (``_submit_banks``' jobs, waited for); their times go
+    to ``run.learning``."""
     times: dict[_Group, dict[str, dict]] = {}
-    for (g, kind), t in zip(where, run.workers.map(_train, calls)):
+    for (g, kind), t in zip(jobs, run.workers.gather(list(jobs.values()))):
         times.setdefault(g, {})[kind] = t
         run.work["train"] += t["wall_s"]
     for g in groups:
@@ -265,22 +283,42 @@ def _train_banks(run: _Run, s: ExperimentSet, groups: list[_Group],
                 for kind in BANK_KINDS} for g in groups}
 
 
-def _track_groups(run: _Run, s: ExperimentSet, banks: dict[_Group, dict[str, Path]],
-                  test_caps: dict[str, Path], info: dict[str, SequenceInfo]
-                  ) -> tuple[list[Record], dict[tuple[_Group, str], dict[str, Record]]]:
-    """M1-M5, the oracle track and the model floor of every sequence of every group."""
+def _submit_tracks(run: _Run, s: ExperimentSet, groups: list[_Group],
+                   bank_jobs: dict[tuple[_Group, str], object], test_caps: dict[str, Path],
+                   info: dict[str, SequenceInfo], prepared: dict[Path, object]
+                   ) -> tuple[dict[tuple, object], dict[tuple, object]]:
+    """The jobs of M1-M5, the oracle track and the model floor of every sequence of every
+    group, each after its bank and its test capture."""
     n = s.number
-    calls, where = [], []
-    for g, bank in banks.items():
+    tracks, floors = {}, {}
+    for g in groups:
         for q in g.sequences:
+            capture = test_caps[q.name]
             for m in (*METHODS, ORACLE):
                 method = "M5" if m == ORACLE else m
-                calls.append((run.ctx, test_caps[q.name], bank[METHOD_BANK_KIND[method]],
-                              method, run.track_path(n, g.training, g.feature, q.name, m),
-                              m == ORACLE))
-                where.append((g, q, m))
+                kind = METHOD_BANK_KIND[method]
+                tracks[(g, q, m)] = run.workers.submit(
+                    _track, run.ctx, capture, run.bank_dir(n, g.training, g.feature, kind),
+                    method, run.track_path(n, g.training, g.feature, q.name, m), m == ORACLE,
+                    after=[bank_jobs[(g, kind)], prepared[capture]])
+    for g in groups:
+        for q in g.sequences:
+            capture = test_caps[q.name]
+            floors[(g, q)] = run.workers.submit(
+                _model_floor, run.bank_dir(n, g.training, g.feature, "independent"), capture,
+                info[q.name].labels, after=[bank_jobs[(g, "independent")], prepared[capture]])
+    return tracks, floors
+
+
+def _track_groups(run: _Run, s: ExperimentSet, info: dict[str, SequenceInfo], track_jobs: dict[tuple, object],
+                  floor_jobs: dict[tuple, object]
+                  ) -> tuple[list[Record], dict[tuple[_Group, str], dict[str, Record]]]:
+    """M1-M5, the oracle track and the model floor of every sequence of every group
+    (``_submit_tracks``' jobs, waited for)."""
+    n = s.number
+    where = list(track_jobs)
     t0 = time.perf_counter()
-    tracked = run.workers.map(_track, calls)
+    tracked = run.workers.gather(list(track_jobs.values()))
     run.timing["track"] += time.perf_counter() - t0
     records, done = [], {}
     for (g, q, m), (report, selected, seconds) in zip(where, tracked):
@@ -291,10 +329,9 @@ def _track_groups(run: _Run, s: ExperimentSet, banks: dict[_Group, dict[str, Pat
                                    selected, labels)
         records.append(r)
         done.setdefault((g, q.name), {})[m] = r
-    floor_at = [(g, q) for g in banks for q in g.sequences]
+    floor_at = list(floor_jobs)
     t0 = time.perf_counter()
-    floors = run.workers.map(_model_floor, [(banks[g]["independent"], test_caps[q.name],
-                                             info[q.name].labels) for g, q in floor_at])
+    floors = run.workers.gather(list(floor_jobs.values()))
     run.timing["budget"] += time.perf_counter() - t0
     for (g, q), (floor, seconds) in zip(floor_at, floors):
         run.work["budget"] += seconds
@@ -341,19 +378,24 @@ def _run_set(run: _Run, s: ExperimentSet, want_figure: bool
         print(f"set {n}: no test sequence of it is part of protocol(s) {list(run.protocols)}")
         return [], [], None, {}
     trainings = list(dict.fromkeys(t for g in by_protocol.values() for t in g))
+    # the whole set's graph first (captures -> banks -> tracks and floors), then its results
     t0 = time.perf_counter()
-    train_caps, test_caps, infos = _render_set(run, s, trainings)
-    run.timing["render+describe"] += time.perf_counter() - t0
+    train_caps, test_caps, infos, prepared = _render_set(run, s, trainings)
     info = {i.name: i for i in infos}
-    records: list[Record] = []
-    for protocol, groups in by_protocol.items():
-        records += _nearest_poses(n, protocol, groups, train_caps, test_caps, info)
     groups = [_Group(p, t, f, tuple(seqs)) for p, g in by_protocol.items()
               for f in run.features(p) for t, seqs in g.items()]
+    bank_jobs = _submit_banks(run, s, groups, train_caps, prepared)
+    track_jobs, floor_jobs = _submit_tracks(run, s, groups, bank_jobs, test_caps, info,
+                                            prepared)
+    _prepared(run, prepared)
+    run.timing["render+describe"] += time.perf_counter() - t0
+    records: list[Record] = []
+    for protocol, by_training in by_protocol.items():
+        records += _nearest_poses(n, protocol, by_training, train_caps, test_caps, info)
     t0 = time.perf_counter()
-    banks = _train_banks(run, s, groups, train_caps)
+    banks = _train_banks(run, s, groups, train_caps, bank_jobs)
     run.timing["train"] += time.perf_counter() - t0
-    tracked, done = _track_groups(run, s, banks, test_caps, info)
+    tracked, done = _track_groups(run, s, info, track_jobs, floor_jobs)
     records += tracked
     figure = _figure14(run, s, banks, done, test_caps, info) if want_figure else None
     groups_info = {}
@@ -390,7 +432,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     sets : which sets to run (None: every set)
     protocol : which training clips serve each test sequence: "paper", "loso" or "both"
         (``protocols.PROTOCOLS``); Tables 1 and 2 are the paper protocol's when it runs
-    jobs : worker processes for the steps that do not depend on one another (``jobs``);
+    jobs : worker processes of the Dask graph of each set's steps (``jobs``; 1: in this process);
         the results do not depend on it; with more than one, no progress bars
 
     Returns
@@ -416,7 +458,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
         raise FileNotFoundError(f"{data}: missing data file(s): {', '.join(map(str, missing))}")
     settings = spec.settings_for(quick)
     workers = Workers(jobs)
-    ctx = _Ctx(settings, ReconSettings(), spec.studio, progress and workers.jobs == 1)
+    ctx = _Ctx(settings, ReconSettings(), spec.studio, progress and not workers.parallel)
     run = _Run(spec, ctx, MotionSource(data, spec), out, protocols, loso, workers)
     meta = {"date": now(), "machine": machine_info(), "quick": bool(quick),
             "sets": chosen, "protocols": list(protocols), "jobs": workers.jobs,

@@ -1,0 +1,191 @@
+"""Throughput, overhead and identity of ``hulltrack batch`` (issue 15, section 3).
+
+Eight small synthetic captures (procedural gaits, ``--frames`` frames, 4 cameras at
+``--size``, the default 15 mm voxels) and a bank trained on two more (``--iters`` L-BFGS
+iterations) go through reconstruct, describe, track (M5, ``--particles``) and evaluate:
+
+- ``direct``: the single commands' Python API (tools/pipeline.py) called one capture after
+  the other in this process (one BLAS and torch thread, as the workers have);
+- ``batch_1``, ``batch_2``: ``run_batch`` on a LocalCluster of 1 and of 2 worker processes,
+  each on its own fresh copy of the captures, the workers warmed up first (their imports
+  are reported as ``cluster_start_s``, not counted in the throughput).
+
+Reported: captures per minute with 1 and 2 workers and their ratio; ``overhead_pct``: the
+1-worker batch's wall time over the direct calls' (both one process computing one stage at
+a time), and ``overhead_per_task_ms``: its wall time minus its tasks' own seconds, per task
+(scheduling, transfer, the lock, the cache checks); ``identical``: every hull, feature
+vector, track pose and RMS of both batches equals the direct calls' bit for bit; the peak
+resident memory per worker; the machine's load (the bench shares its cores: the speedup is
+depressed by as much as the other processes take). Last line: one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.update({"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+
+from hulltrack.motion.procedural import procedural_sequence
+from hulltrack.motion.threads import torch_threads
+from hulltrack.recon.camera import ring_rig
+from hulltrack.tools import pipeline
+from hulltrack.tools.batch import run_batch
+from hulltrack.tools.batch.cluster import open_client
+from hulltrack.tools.batch.tasks import resolve_settings
+from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.io.features import load_features
+from hulltrack.tools.io.hulls import load_hulls
+from hulltrack.tools.io.track_file import load_track
+from hulltrack.tools.studio.synth import synthesize_capture
+from hulltrack.tools.subjects import body_params
+
+STAGES = ["reconstruct", "describe", "track", "evaluate"]
+GAITS = ("walk", "jog")
+
+
+def _synth(out: Path, action: str, body: str, frames: int, size, seed: int) -> Path:
+    motion = procedural_sequence([(action, frames)], body=body_params(body), seed=seed)
+    synthesize_capture(motion, out, cameras=ring_rig(n=4, size=size), size=size, seed=seed,
+                       progress=False)
+    return out
+
+
+def _warm() -> int:
+    import hulltrack.tools.batch.tasks  # noqa: F401  (torch, Open3D: seconds, once)
+
+    return os.getpid()
+
+
+def _results(caps: list[Path], bank: Path, particles: int) -> dict:
+    """Every capture's hulls, features, track poses (from its cache) and evaluation RMS."""
+    out = {}
+    for c in caps:
+        cap = Capture.open(c)
+        hull = pipeline.hull_entry(cap)
+        feat = pipeline.feature_entry(cap, hull, "volume", cap.cameras[0].name, "subject")
+        track = pipeline.default_track_path(c, bank, "M5", particles, 0)
+        out[c.name] = (load_hulls(hull.file("hulls.npz")).body,
+                       load_features(feat.file("features.npz")).values,
+                       load_track(track).poses, pipeline.evaluate(track)["rms_mm"])
+    return out
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(
+        len(a[k][0]) == len(b[k][0]) and all(np.array_equal(x, y) for x, y in zip(a[k][0], b[k][0]))
+        and np.array_equal(a[k][1], b[k][1]) and np.array_equal(a[k][2], b[k][2])
+        and a[k][3] == b[k][3] for k in a)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--captures", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=16)
+    ap.add_argument("--size", type=int, nargs=2, default=(96, 72))
+    ap.add_argument("--particles", type=int, default=100)
+    ap.add_argument("--iters", type=int, default=10)
+    ap.add_argument("--keep", type=Path, help="keep the captures here (default: a temp dir)")
+    args = ap.parse_args()
+    root = Path(args.keep or tempfile.mkdtemp(prefix="bench_batch_"))
+    load_start = os.getloadavg()
+    t = time.perf_counter()
+    train = {a: [_synth(root / "train" / a, a, "training", 2 * args.frames, args.size, k)]
+             for k, a in enumerate(GAITS)}
+    pristine = [_synth(root / "pristine" / f"cap{i}", GAITS[i % 2], "test", args.frames,
+                       args.size, 10 + i) for i in range(args.captures)]
+    bank = root / "bank"
+    pipeline.train(train, bank, iters=args.iters, progress=False)
+    setup_s = time.perf_counter() - t
+
+    def copy(name: str) -> list[Path]:
+        dest = root / name
+        shutil.rmtree(dest, ignore_errors=True)
+        shutil.copytree(root / "pristine", dest)
+        return [dest / p.name for p in pristine]
+
+    # the single commands, one capture after the other, per stage timed
+    caps = copy("direct")
+    stage_s = {s: 0.0 for s in STAGES}
+    frames = 0
+    t0 = time.perf_counter()
+    with torch_threads(1):
+        for c in caps:
+            cap = Capture.open(c)
+            t = time.perf_counter()
+            hulls = pipeline.reconstruct(cap, progress=False)
+            stage_s["reconstruct"] += time.perf_counter() - t
+            t = time.perf_counter()
+            pipeline.describe(cap, progress=False)
+            stage_s["describe"] += time.perf_counter() - t
+            t = time.perf_counter()
+            out = pipeline.default_track_path(c, bank, "M5", args.particles, 0)
+            pipeline.track(c, bank, particles=args.particles, out=out, progress=False)
+            stage_s["track"] += time.perf_counter() - t
+            t = time.perf_counter()
+            pipeline.evaluate(out)
+            stage_s["evaluate"] += time.perf_counter() - t
+            frames += len(hulls)
+    direct_s = time.perf_counter() - t0
+    reference = _results(caps, bank, args.particles)
+
+    settings = resolve_settings(bank, particles=args.particles)
+    runs, identical = {}, True
+    for n in (1, 2):
+        caps = copy(f"batch{n}")
+        t = time.perf_counter()
+        with open_client(workers=n) as client:
+            client.run(_warm)
+            start_s = time.perf_counter() - t
+            result = run_batch(caps, STAGES, settings, client=client, progress=False,
+                               say=lambda *_: None)
+        s = result.summary
+        task_s = sum(r["seconds"] for r in result.records.values())
+        runs[n] = {"wall_s": s["seconds"], "task_s": task_s, "cluster_start_s": start_s,
+                   "captures_per_min": 60.0 * len(caps) / s["seconds"],
+                   "failed": s["failed"], "peak_rss_mb_per_worker": s["peak_rss_mb_per_worker"],
+                   "tasks": len(result.records)}
+        identical = identical and s["failed"] == 0 and _same(reference, _results(caps, bank,
+                                                                               args.particles))
+    one, two = runs[1], runs[2]
+    report = {
+        "captures": args.captures, "frames_per_capture": args.frames, "size": list(args.size),
+        "cameras": 4, "voxel_m": pipeline.DEFAULT_RECON.voxel, "particles": args.particles,
+        "stages": STAGES,
+        "captures_per_min_1": one["captures_per_min"],
+        "captures_per_min_2": two["captures_per_min"],
+        "speedup_2_over_1": two["captures_per_min"] / one["captures_per_min"],
+        "overhead_pct": 100.0 * (one["wall_s"] - direct_s) / direct_s,
+        "overhead_per_task_ms": 1000.0 * (one["wall_s"] - one["task_s"]) / one["tasks"],
+        "identical": bool(identical),
+        "direct_s": direct_s,
+        "direct_captures_per_min": 60.0 * args.captures / direct_s,
+        "stage_ms_per_frame": {k: 1000.0 * v / frames for k, v in stage_s.items()},
+        "batch_1": one, "batch_2": two,
+        "peak_rss_mb": max(v for r in runs.values()
+                           for v in r["peak_rss_mb_per_worker"].values()),
+        "setup_s": setup_s, "cores": os.cpu_count(),
+        "load_start": load_start, "load_end": os.getloadavg(),
+    }
+    if args.keep is None:
+        shutil.rmtree(root, ignore_errors=True)
+    print(f"{args.captures} captures x {len(STAGES)} stages: {report['captures_per_min_1']:.2f} "
+          f"captures/min on 1 worker, {report['captures_per_min_2']:.2f} on 2 "
+          f"({report['speedup_2_over_1']:.2f}x); overhead {report['overhead_pct']:.1f}% "
+          f"({report['overhead_per_task_ms']:.0f} ms/task); identical {report['identical']}; "
+          f"load {load_start[0]:.1f} -> {report['load_end'][0]:.1f} on {os.cpu_count()} cores")
+    print(json.dumps(report))
+    return 0 if identical else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

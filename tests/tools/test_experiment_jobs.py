@@ -1,0 +1,59 @@
+"""The experiment on Dask (issue 15 section 2): one graph per set, and the same seeds give
+the same tables with one job (in this process) and with two worker processes."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from hulltrack.tools.experiment import run as experiment_run
+from hulltrack.tools.experiment.jobs import Workers
+from hulltrack.tools.experiment.sets import SPEC_FILE, load_spec
+
+
+def _slow_square(x: int, *_: object) -> int:
+    return x * x
+
+
+def test_jobs_wait_for_what_they_are_submitted_after():
+    with Workers(2) as w:
+        a = w.submit(_slow_square, 3)
+        b = w.submit(_slow_square, 4, after=[a])
+        assert w.gather([b, a]) == [16, 9]
+    with Workers(1) as w:  # no cluster: each job runs as it is submitted
+        assert not w.parallel and w.gather([w.submit(_slow_square, 5)]) == [25]
+
+
+def _tiny_spec(tmp_path):
+    """sets.toml with a tiny quick variant: Set 2, one feature, one clip per action, 20
+    frames, 64x48 images, 30 particles, 5 L-BFGS iterations."""
+    text = SPEC_FILE.read_text()
+    quick = {"train_clips": 1, "train_frames": 20, "t1_frames": 20, "t2_sequences": 1,
+             "t2_clips": 2, "t2_frames": 25}
+    for key, value in quick.items():
+        text, n = re.subn(rf"(?m)^{key} = \d+", f"{key} = {value}", text, count=1)
+        assert n == 1, key
+    text, n = re.subn(r"(?ms)^\[quick\.settings\].*?(?=^\[)",
+                      '[quick.settings]\nsize = [64, 48]\nparticles = 30\niters = 5\n'
+                      'features = ["volume"]\n\n', text, count=1)
+    assert n == 1
+    path = tmp_path / "sets.toml"
+    path.write_text(text)
+    return load_spec(path)
+
+
+@pytest.mark.slow
+def test_same_tables_whatever_the_number_of_workers(shared_data, tmp_path, monkeypatch):
+    spec = _tiny_spec(tmp_path)
+    monkeypatch.setattr(experiment_run, "load_spec", lambda: spec)
+    results = {}
+    for jobs in (1, 2):
+        results[jobs] = experiment_run.run_experiment(
+            shared_data, tmp_path / f"jobs{jobs}", quick=True, sets=[2], progress=False,
+            protocol="paper", jobs=jobs)
+    one, two = results[1], results[2]
+    assert one["meta"]["jobs"] == 1 and two["meta"]["jobs"] == 2
+    for key in ("tables", "selection", "per_sequence", "reference", "budget"):
+        assert one.get(key) == two.get(key), key
+    assert one["tables"]["volume"]  # something was tracked
