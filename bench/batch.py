@@ -12,8 +12,10 @@ iterations) go through reconstruct, describe, track (M5, ``--particles``) and ev
 
 Reported: captures per minute with 1 and 2 workers and their ratio; ``overhead_pct``: the
 1-worker batch's wall time over the direct calls' (both one process computing one stage at
-a time), and ``overhead_per_task_ms``: its wall time minus its tasks' own seconds, per task
-(scheduling, transfer, the lock, the cache checks); ``identical``: every hull, feature
+a time), ``overhead_cpu_pct``: the same for the CPU seconds of the stages (the worker's
+tasks against the direct calls: steadier on a shared machine) and ``overhead_per_task_ms``:
+the batch's wall time minus its tasks' own seconds, per task (scheduling, transfer, the
+lock, the cache checks); ``identical``: every hull, feature
 vector, track pose and RMS of both batches equals the direct calls' bit for bit; the peak
 resident memory per worker; the machine's load (the bench shares its cores: the speedup is
 depressed by as much as the other processes take). Last line: one JSON object.
@@ -60,10 +62,13 @@ def _synth(out: Path, action: str, body: str, frames: int, size, seed: int) -> P
     return out
 
 
-def _warm() -> int:
-    import hulltrack.tools.batch.tasks  # noqa: F401  (torch, Open3D: seconds, once)
+def _warm() -> float:
+    """Import the stages in a worker (torch, Open3D: seconds, once); its resident MB then."""
+    import resource
 
-    return os.getpid()
+    import hulltrack.tools.batch.tasks  # noqa: F401
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _results(caps: list[Path], bank: Path, particles: int) -> dict:
@@ -116,26 +121,31 @@ def main() -> int:
     # the single commands, one capture after the other, per stage timed
     caps = copy("direct")
     stage_s = {s: 0.0 for s in STAGES}
+    stage_cpu = {s: 0.0 for s in STAGES}
     frames = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with torch_threads(1):
         for c in caps:
             cap = Capture.open(c)
-            t = time.perf_counter()
+            t, ct = time.perf_counter(), time.process_time()
             hulls = pipeline.reconstruct(cap, progress=False)
             stage_s["reconstruct"] += time.perf_counter() - t
-            t = time.perf_counter()
+            stage_cpu["reconstruct"] += time.process_time() - ct
+            t, ct = time.perf_counter(), time.process_time()
             pipeline.describe(cap, progress=False)
             stage_s["describe"] += time.perf_counter() - t
-            t = time.perf_counter()
+            stage_cpu["describe"] += time.process_time() - ct
+            t, ct = time.perf_counter(), time.process_time()
             out = pipeline.default_track_path(c, bank, "M5", args.particles, 0)
             pipeline.track(c, bank, particles=args.particles, out=out, progress=False)
             stage_s["track"] += time.perf_counter() - t
-            t = time.perf_counter()
+            stage_cpu["track"] += time.process_time() - ct
+            t, ct = time.perf_counter(), time.process_time()
             pipeline.evaluate(out)
             stage_s["evaluate"] += time.perf_counter() - t
+            stage_cpu["evaluate"] += time.process_time() - ct
             frames += len(hulls)
-    direct_s = time.perf_counter() - t0
+    direct_s, direct_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     reference = _results(caps, bank, args.particles)
 
     settings = resolve_settings(bank, particles=args.particles)
@@ -144,13 +154,16 @@ def main() -> int:
         caps = copy(f"batch{n}")
         t = time.perf_counter()
         with open_client(workers=n) as client:
-            client.run(_warm)
+            imported = client.run(_warm)
             start_s = time.perf_counter() - t
             result = run_batch(caps, STAGES, settings, client=client, progress=False,
                                say=lambda *_: None)
         s = result.summary
         task_s = sum(r["seconds"] for r in result.records.values())
-        runs[n] = {"wall_s": s["seconds"], "task_s": task_s, "cluster_start_s": start_s,
+        runs[n] = {"wall_s": s["seconds"], "task_s": task_s,
+                   "task_cpu_s": sum(r["cpu_s"] for r in result.records.values()),
+                   "cluster_start_s": start_s,
+                   "rss_after_import_mb": max(imported.values()),
                    "captures_per_min": 60.0 * len(caps) / s["seconds"],
                    "failed": s["failed"], "peak_rss_mb_per_worker": s["peak_rss_mb_per_worker"],
                    "tasks": len(result.records)}
@@ -166,10 +179,12 @@ def main() -> int:
         "speedup_2_over_1": two["captures_per_min"] / one["captures_per_min"],
         "overhead_pct": 100.0 * (one["wall_s"] - direct_s) / direct_s,
         "overhead_per_task_ms": 1000.0 * (one["wall_s"] - one["task_s"]) / one["tasks"],
+        "overhead_cpu_pct": 100.0 * (one["task_cpu_s"] - direct_cpu_s) / direct_cpu_s,
         "identical": bool(identical),
-        "direct_s": direct_s,
+        "direct_s": direct_s, "direct_cpu_s": direct_cpu_s,
         "direct_captures_per_min": 60.0 * args.captures / direct_s,
         "stage_ms_per_frame": {k: 1000.0 * v / frames for k, v in stage_s.items()},
+        "stage_cpu_ms_per_frame": {k: 1000.0 * v / frames for k, v in stage_cpu.items()},
         "batch_1": one, "batch_2": two,
         "peak_rss_mb": max(v for r in runs.values()
                            for v in r["peak_rss_mb_per_worker"].values()),

@@ -235,14 +235,15 @@ STAGE_ORDER: tuple[str, ...] = tuple(STAGES)
 
 
 def run_task(stage: str, capture: str, settings: BatchSettings, *after: Any) -> dict:
-    """Run one stage on one capture, in a worker; its summary fields, the seconds, the
-    worker's process id and its peak resident memory so far (MB).
+    """Run one stage on one capture, in a worker; its summary fields, the wall and CPU
+    seconds, the worker's process id and its peak resident memory so far (MB).
 
     ``after``: the results of the stages this one waits for (the graph's edges; unused).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with torch_threads(TORCH_THREADS), capture_lock(Path(capture)):
         fields = STAGES[stage](Path(capture), settings)
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KB on Linux
     return {"capture": capture, "stage": stage, "seconds": time.perf_counter() - t0,
-            "pid": os.getpid(), "peak_rss_mb": peak_kb / 1024.0} | fields
+            "cpu_s": time.process_time() - c0, "pid": os.getpid(),
+            "peak_rss_mb": peak_kb / 1024.0} | fields
