@@ -4,6 +4,7 @@ the same tables with one job (in this process) and with two worker processes."""
 from __future__ import annotations
 
 import re
+import shutil
 
 import pytest
 
@@ -21,8 +22,15 @@ def test_jobs_wait_for_what_they_are_submitted_after():
         a = w.submit(_slow_square, 3)
         b = w.submit(_slow_square, 4, after=[a])
         assert w.gather([b, a]) == [16, 9]
-    with Workers(1) as w:  # no cluster: each job runs as it is submitted
-        assert not w.parallel and w.gather([w.submit(_slow_square, 5)]) == [25]
+    ran = []
+    with Workers(1) as w:  # no cluster: a job runs when gathered, after what it waits for
+        a = w.submit(ran.append, "a")
+        b = w.submit(ran.append, "b", after=[a])
+        assert not w.parallel and ran == []
+        w.gather([b])
+        assert ran == ["a", "b"]
+        with pytest.raises(ZeroDivisionError):
+            w.map(divmod, [(1, 0), (2, 1)])
 
 
 def _tiny_spec(tmp_path):
@@ -45,10 +53,15 @@ def _tiny_spec(tmp_path):
 
 @pytest.mark.slow
 def test_same_tables_whatever_the_number_of_workers(shared_data, tmp_path, monkeypatch):
+    """The two-worker run reuses the one-job run's rendered and described captures (they
+    are cached by their spec; rendering is seeded per capture): what runs on the workers
+    is the banks, the tracks and the floors, the steps the graph makes parallel."""
     spec = _tiny_spec(tmp_path)
     monkeypatch.setattr(experiment_run, "load_spec", lambda: spec)
     results = {}
     for jobs in (1, 2):
+        if jobs == 2:
+            shutil.copytree(tmp_path / "jobs1" / "captures", tmp_path / "jobs2" / "captures")
         results[jobs] = experiment_run.run_experiment(
             shared_data, tmp_path / f"jobs{jobs}", quick=True, sets=[2], progress=False,
             protocol="paper", jobs=jobs)

@@ -1,6 +1,6 @@
 """The experiment's steps as one Dask graph: ``Workers`` submits each job with the jobs it
-waits for, and gathers results (``--jobs`` worker processes; 1: in this process, each job
-run as it is submitted, in submission order, with no cluster).
+waits for, and gathers results (``--jobs`` worker processes; 1: in this process, with no
+cluster, each job run when it is gathered).
 
 Each step the runner hands over (rendering and describing a capture, training a bank,
 tracking a sequence, a model floor) reads its inputs from files and writes its own outputs,
@@ -21,16 +21,24 @@ __all__ = ["Job", "Workers"]
 
 
 class Job:
-    """A job run in this process as it is submitted (an exception propagates at once, as a
-    loop over the calls would raise it): its value."""
+    """A job of this process, run when its result is first asked for (after the jobs it
+    waits for), so that ``gather`` runs the jobs in the order a loop over them would and a
+    phase's time is its own; an exception propagates at once."""
 
-    def __init__(self, fn: Callable[..., Any], args: tuple) -> None:
-        self._value = fn(*args)
+    def __init__(self, fn: Callable[..., Any], args: tuple, after: Sequence[Job]) -> None:
+        self._call: tuple | None = (fn, args, tuple(after))
+        self._value: Any = None
 
     def exception(self) -> None:
         return None
 
     def result(self) -> Any:
+        if self._call is not None:
+            fn, args, after = self._call
+            for job in after:
+                job.result()
+            self._value = fn(*args)
+            self._call = None
         return self._value
 
 
@@ -44,7 +52,7 @@ class Workers:
 
     ``submit(fn, *args, after=jobs)``: a job ``fn(*args)`` that starts once the jobs
     ``after`` have finished; ``gather(jobs)``: their results in order, the first exception
-    raised once all of them are done (in this process: raised by ``submit`` at once); ``map(fn, calls)``: both, for independent calls.
+    raised once all of them are done (in this process: at once, the later jobs not run); ``map(fn, calls)``: both, for independent calls.
     """
 
     def __init__(self, jobs: int, scheduler: str | None = None) -> None:
@@ -73,7 +81,7 @@ class Workers:
 
     def submit(self, fn: Callable[..., Any], *args: Any, after: Sequence[Any] = ()) -> Any:
         if self._client is None:
-            return Job(fn, args)  # in submission order: what it waits for has already run
+            return Job(fn, args, after)
         return self._client.submit(_call, fn, args, *after, pure=False)
 
     def gather(self, jobs: Sequence[Any]) -> list[Any]:
