@@ -8,6 +8,7 @@
     hulltrack track        capture + bank -> poses per frame
     hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy
     hulltrack export       track -> world-frame motion as BVH, CSV or JSON
+    hulltrack batch        any of the above stages on many captures (Dask)
     hulltrack experiment   the paper's Tables 1 and 2 on real mocap
     hulltrack demo         everything above on the built-in procedural studio
 
@@ -397,6 +398,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("bvh", "csv", "json"),
                    help="output format (default: from the --out suffix)")
     p.add_argument("--out", type=Path, required=True, metavar="FILE", help="the file to write")
+
+    # ---- batch (issue 15): the stages above on many captures, on Dask
+    p = _command(sub, "batch", "reconstruct / describe / track / evaluate many captures on "
+                 "Dask (an embedded LocalCluster, or --scheduler)")
+    p.add_argument("captures", nargs="*", help="capture directories or globs ('data/**/take*')")
+    p.add_argument("--list", type=Path, action="append", default=[], metavar="FILE",
+                   help="a file of capture paths or globs, one a line (repeatable)")
+    p.add_argument("--stages", default="reconstruct,describe",
+                   help="comma-separated, run in the order reconstruct,describe,track,evaluate "
+                        "(track and evaluate need --bank)")
+    p.add_argument("--bank", type=Path, help="bank of the track stage (its settings then make "
+                                             "the hulls and features)")
+    p.add_argument("--method", choices=registry.METHODS, default="M5", help="the tracking method")
+    p.add_argument("--particles", type=positive_int, default=500, help="particles of the filter")
+    p.add_argument("--seed", type=natural, default=0, help="seed of the particle filter")
+    p.add_argument("--feature", choices=registry.FEATURE_TYPES, default=None,
+                   help="describe's feature (volume; with --bank: the bank's)")
+    p.add_argument("--camera", help="view of the shape contexts (first camera; with --bank: "
+                                    "the bank's)")
+    p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=None,
+                   help="volume descriptor units (subject; with --bank: the bank's)")
+    _recon_args(p, of_bank=True)
+    p.add_argument("--skip-bad-frames", action="store_true",
+                   help="reconstruct and describe: skip unreadable frames")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="attach to a running Dask scheduler (tcp://host:8786) instead of "
+                        "starting a LocalCluster")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="LocalCluster worker processes (default: one per core)")
+    p.add_argument("--out", type=Path, default=Path("batch_out"), metavar="DIR",
+                   help="the folder of summary.json and summary.md")
 
     p = _command(sub, "experiment", "the paper's experiment (Tables 1, 2, Fig. 14)")
     p.add_argument("--data", type=Path, default=None,

@@ -220,6 +220,28 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    """``hulltrack batch`` (issue 15); exit code 1 when a capture failed."""
+    from hulltrack.tools.batch import run_batch
+    from hulltrack.tools.batch.inputs import resolve_captures
+    from hulltrack.tools.batch.tasks import resolve_settings
+
+    captures = resolve_captures(args.captures, args.list)
+    if not captures:
+        raise UserError("batch: no captures given (paths, globs or --list FILE)")
+    settings = resolve_settings(args.bank, _recon_asked(args), args.skip_bad_frames,
+                                args.feature, args.camera, args.volume_norm, args.method,
+                                args.particles, args.seed)
+    result = run_batch(captures, [s.strip() for s in args.stages.split(",") if s.strip()],
+                       settings, out=args.out, scheduler=args.scheduler, workers=args.workers)
+    s = result.summary
+    log.info("batch: %d of %d captures done in %.1f s; peak memory per worker %.0f MB",
+             len(s["captures"]) - s["failed"], len(s["captures"]), s["seconds"],
+             s["peak_rss_mb"] or 0)
+    logs.result(str(args.out / "summary.md"))
+    return result.exit_code
+
+
 def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick, sets=args.sets,
                    protocol=args.protocol, jobs=args.jobs)
@@ -238,4 +260,5 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "describe": cmd_describe,
     "train": cmd_train, "track": cmd_track, "evaluate": cmd_evaluate,
     "export": cmd_export, "experiment": cmd_experiment, "demo": cmd_demo,
+    "batch": cmd_batch,
 }
