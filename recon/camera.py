@@ -49,20 +49,23 @@ class Camera:
             dist = np.concatenate([dist, np.zeros(5 - dist.size)])
         if not (np.all(np.isfinite(K)) and np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
             raise ValueError(f"camera {self.name!r}: K, R and t must be finite")
+        if not np.all(np.isfinite(dist)):
+            raise ValueError(f"camera {self.name!r}: distortion must be finite, got {dist}")
+        _check_intrinsics(self.name, K)
         err = np.abs(R @ R.T - np.eye(3)).max()
         if err > 1e-5 or np.linalg.det(R) < 0:
             raise ValueError(
                 f"camera {self.name!r}: R is not a rotation (|R R^T - I| = {err:.2e}, "
                 f"det = {np.linalg.det(R):.3f})"
             )
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"camera {self.name!r}: image size {self.width}x{self.height}")
+        width, height = _pixels(self.name, "width", self.width), _pixels(self.name, "height",
+                                                                          self.height)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "R", R)
         object.__setattr__(self, "t", t)
         object.__setattr__(self, "dist", dist[:5])
-        object.__setattr__(self, "width", int(self.width))
-        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "width", width)
+        object.__setattr__(self, "height", height)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -152,6 +155,33 @@ class Camera:
     def projection_matrix(self) -> np.ndarray:
         """(3, 4) P = K [R | t]: ``project`` of a distortion-free camera, skew included."""
         return self.K @ np.column_stack([self.R, self.t])
+
+
+def _check_intrinsics(name: str, K: np.ndarray) -> None:
+    """K must be a pinhole's: upper-triangular, fx, fy > 0 and K[2, 2] = 1 (to rounding; a
+    singular or scaled K would silently drop the camera from the carving, issue 13)."""
+    scale = max(abs(K[0, 0]), abs(K[1, 1]), 1.0)
+    lower = np.abs(K[[1, 2, 2], [0, 0, 1]]).max()
+    if lower > 1e-9 * scale:
+        raise ValueError(f"camera {name!r}: K is not upper-triangular (K[1,0], K[2,0], "
+                         f"K[2,1] = {K[1, 0]:g}, {K[2, 0]:g}, {K[2, 1]:g})")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"camera {name!r}: K needs focal lengths fx, fy > 0, got "
+                         f"{K[0, 0]:g}, {K[1, 1]:g}")
+    if abs(K[2, 2] - 1.0) > 1e-9:
+        raise ValueError(f"camera {name!r}: K[2,2] must be 1, got {K[2, 2]:g}")
+
+
+def _pixels(name: str, key: str, value) -> int:
+    """A positive whole number of pixels (a bool, NaN, Infinity or 2.5 is refused)."""
+    try:
+        ok = not isinstance(value, bool) and float(value) == int(value) and int(value) > 0
+    except (TypeError, ValueError, OverflowError):
+        ok = False
+    if not ok:
+        raise ValueError(f"camera {name!r}: image {key} must be a positive whole number of "
+                         f"pixels, got {value!r}")
+    return int(value)
 
 
 def look_at(center: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:

@@ -143,8 +143,39 @@ def test_rotation_validation():
         Camera("mirror", K, None, np.diag([1.0, 1.0, -1.0]), np.zeros(3), 640, 480)
     with pytest.raises(ValueError, match="finite"):
         Camera("nan", K, None, np.eye(3), np.array([0, np.nan, 0]), 640, 480)
-    with pytest.raises(ValueError, match="image size"):
+    with pytest.raises(ValueError, match="image width"):
         Camera("size", K, None, np.eye(3), np.zeros(3), 0, 480)
+
+
+def _with(K0, i, j, v):
+    K1 = np.array(K0, dtype=float)
+    K1[i, j] = v
+    return K1
+
+
+@pytest.mark.parametrize("Kbad, message", [
+    (np.zeros((3, 3)), "upper-triangular|focal"),
+    (_with(K, 0, 0, 0.0), "focal lengths"),
+    (_with(K, 1, 1, -500.0), "focal lengths"),
+    (_with(K, 2, 0, 0.5), "upper-triangular"),
+    (_with(K, 2, 2, 2.0), r"K\[2,2\] must be 1"),
+])
+def test_intrinsics_validation(Kbad, message):
+    """A K that is not a pinhole's is refused by name (issue 13: it used to drop the camera
+    from the carving without a word)."""
+    with pytest.raises(ValueError, match=f"camera 'k'.*({message})"):
+        Camera("k", Kbad, None, np.eye(3), np.zeros(3), 640, 480)
+
+
+@pytest.mark.parametrize("dist, size", [((np.nan, 0, 0, 0, 0), (640, 480)),
+                                        ((0, np.inf, 0, 0, 0), (640, 480)),
+                                        (None, (float("inf"), 480)), (None, (640.5, 480)),
+                                        (None, (640, -1)), (None, ("wide", 480)),
+                                        (None, (True, 480))])
+def test_distortion_and_size_validation(dist, size):
+    with pytest.raises(ValueError, match="camera 'd'"):
+        Camera("d", K, None if dist is None else np.asarray(dist, float), np.eye(3),
+               np.zeros(3), *size)
 
 
 def test_look_at_and_intrinsics():

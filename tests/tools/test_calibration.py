@@ -112,6 +112,42 @@ def test_errors_name_file_and_camera(tmp_path):
     assert issubclass(CalibrationError, ValueError)
 
 
+@pytest.mark.parametrize("units, scale", [("m", 1.0), ("cm", 0.01), ("mm", 0.001)])
+def test_units_are_honoured(tmp_path, units, scale):
+    """"units" scales the translations to metres; the rest of the camera is unitless."""
+    doc = _doc()
+    doc["units"] = units
+    for cam in doc["cameras"].values():
+        cam["t"] = [v / scale for v in cam["t"]]
+    got = load_calibration(_write(tmp_path, doc))
+    (tmp_path / "m").mkdir()
+    for a, b in zip(got, load_calibration(_write(tmp_path / "m", _doc()))):
+        np.testing.assert_allclose(a.t, b.t, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(a.K, b.K)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.update(units="furlong"), "units 'furlong' unknown"),
+    (lambda d: d["cameras"]["cam0"].update(width=float("inf")), "'cam0'.*image width"),
+    (lambda d: d["cameras"]["cam0"].update(height=None), "'cam0'.*image height"),
+    (lambda d: d["cameras"]["cam0"]["K"][2].__setitem__(2, 0.0), "'cam0'.*K"),
+    (lambda d: d["cameras"]["cam0"].update(distortion=[float("nan")] * 5),
+     "'cam0'.*distortion must be finite"),
+])
+def test_bad_values_are_refused_by_file_and_camera(tmp_path, edit, message):
+    doc = _doc()
+    edit(doc)
+    with pytest.raises(CalibrationError, match=r"calibration\.json: .*" + message):
+        load_calibration(_write(tmp_path, doc))
+
+
+def test_not_utf8_names_the_file(tmp_path):
+    path = tmp_path / "calibration.json"
+    path.write_bytes(b"\xff\xfe{")
+    with pytest.raises(CalibrationError, match=r"calibration\.json: not a UTF-8"):
+        load_calibration(path)
+
+
 def _write_fs(path, entries: dict) -> None:
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     for k, v in entries.items():

@@ -14,13 +14,13 @@
       }
     }
 
-R and t map world to camera (``x_cam = R x_world + t``), metres, OpenCV's camera axes. Camera
+R and t map world to camera (``x_cam = R x_world + t``), OpenCV's camera axes; t is in
+``units`` ("m", "cm" or "mm"; "m" when absent; any other is refused), read as metres. Camera
 order is the order of the "cameras" object.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from hulltrack.recon.camera import Camera
-from hulltrack.tools.io.jsonio import write_json
+from hulltrack.tools.io.jsonio import JSONFileError, read_json, write_json
 
 __all__ = [
     "FORMAT_VERSION",
@@ -41,6 +41,9 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+
+# calibration.json "units": the translations' unit, in metres (what the reader converts to)
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
 
 class CalibrationError(ValueError):
@@ -96,16 +99,20 @@ def load_calibration(path: str | os.PathLike) -> list[Camera]:
 
     Raises
     ------
-    CalibrationError : unreadable JSON, unknown format version, missing keys, wrong sizes, or
-        an R that is not a rotation; the message names the file and the camera.
+    CalibrationError : unreadable JSON, unknown format version or units, missing keys, wrong
+        sizes, or a camera that ``Camera`` refuses (K not a pinhole's, R not a rotation,
+        non-finite values, a size that is not a positive number of pixels); the message names
+        the file and the camera. ``"units"`` ("m" when absent, "cm", "mm") scales t to metres.
     """
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        doc = read_json(path, "calibration")
     except FileNotFoundError:
         raise CalibrationError(f"{path}: no such calibration file") from None
-    except json.JSONDecodeError as e:
-        raise CalibrationError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    except JSONFileError as e:
+        raise CalibrationError(str(e)) from None
+    except OSError as e:
+        raise CalibrationError(f"{path}: unreadable ({e.strerror})") from None
     if not isinstance(doc, dict):
         raise CalibrationError(f"{path}: expected a JSON object")
     version = doc.get("format_version", FORMAT_VERSION)
@@ -113,6 +120,11 @@ def load_calibration(path: str | os.PathLike) -> list[Camera]:
         raise CalibrationError(
             f"{path}: format_version {version!r} (this reader knows {FORMAT_VERSION})"
         )
+    units = doc.get("units", "m")
+    if units not in UNITS:
+        raise CalibrationError(f"{path}: units {units!r} unknown; one of {sorted(UNITS)} "
+                               "(the translations t are in these units)")
+    scale = UNITS[units]
     cams_doc = doc.get("cameras")
     if not isinstance(cams_doc, dict) or not cams_doc:
         raise CalibrationError(f"{path}: no 'cameras' object")
@@ -130,8 +142,8 @@ def load_calibration(path: str | os.PathLike) -> list[Camera]:
             if key not in entry:
                 raise CalibrationError(f"{where}: missing key {key!r}")
         try:
-            w, h = int(entry["width"]), int(entry["height"])
-            cams.append(Camera(str(name), K, dist, R, t, w, h))
+            cams.append(Camera(str(name), K, dist, R, t * scale, entry["width"],
+                               entry["height"]))
         except (TypeError, ValueError) as e:
             raise CalibrationError(f"{path}: {e}") from None
     return cams
