@@ -113,6 +113,8 @@ def read_asf(path: str | Path) -> SourceSkeleton:
                 bone["direction"] = d / np.linalg.norm(d)  # unit by the spec; 6-digit files
             elif key == "length":
                 bone["length"] = _floats(tok[1:], 1, src, ln, "length")[0]
+                if not 0 <= bone["length"] < 1e6:
+                    raise ValueError(f"{src}: line {ln}: implausible bone length {tok[1]}")
             elif key == "axis":
                 bone["axis"] = _floats(tok[1:], 3, src, ln, "axis")
                 bone["axis_order"] = tok[4].upper() if len(tok) > 4 else "XYZ"

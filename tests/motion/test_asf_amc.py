@@ -139,6 +139,7 @@ def test_amc_not_matching_its_asf(small, tmp_path, edit, message):
     (("thigh shin", "thigh calf"), r"hierarchy names unknown bone 'calf'"),
     (("    thigh shin\n", ""), r"bones not reached from the root .*: shin"),
     (("     length 8\n", ""), r"line 25: bone without length"),
+    (("     length 8\n", "     length -8\n"), r"line \d+: implausible bone length -8"),
 ])
 def test_broken_asf(tmp_path, edit, message):
     bad = _write(tmp_path, "bad.asf", ASF.replace(*edit))

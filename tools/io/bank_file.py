@@ -46,7 +46,8 @@ from hulltrack.tools.io.atomic import atomic_dir, write_bytes
 from hulltrack.tools.io.gpdm_file import file_dict, gpdm_bytes, gpdm_from_bytes
 from hulltrack.tools.io.jsonio import JSONFileError, read_json, write_json
 
-__all__ = ["FORMAT_VERSION", "MANIFEST", "BankFormatError", "load_bank", "save_bank"]
+__all__ = ["FORMAT_VERSION", "MANIFEST", "BankFormatError", "check_manifest", "load_bank",
+           "save_bank"]
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -246,6 +247,7 @@ def load_bank(directory: str | Path, expect_feature_type: str | None = None) -> 
     kind = man.get("kind")
     if kind not in BANK_KINDS or ftype not in FEATURE_TYPES:
         raise BankFormatError(f"{mpath}: unknown bank kind {kind!r} or feature type {ftype!r}")
+    check_manifest(man, mpath)
     try:
         entries = man["models"]
         models = [_load_model(d, mpath, entry) for entry in entries]
@@ -253,10 +255,53 @@ def load_bank(directory: str | Path, expect_feature_type: str | None = None) -> 
         return ModelBank.from_dict(state)
     except KeyError as exc:
         raise BankFormatError(f"{mpath}: manifest lacks {exc}") from None
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, AttributeError, IndexError) as exc:
         if isinstance(exc, BankFormatError):
             raise
-        raise BankFormatError(f"{mpath}: {exc}") from exc
+        raise BankFormatError(f"{mpath}: {type(exc).__name__}: {exc}") from exc
+
+
+# key -> (the JSON types it may have, what the message says it must be)
+_MANIFEST_SCHEMA: dict[str, tuple[tuple[type, ...], str]] = {
+    "actions": ((list,), "a list of action names"),
+    "normalizer": ((dict,), "an object (the feature normalizer)"),
+    "codebook": ((dict, type(None)), "an object or null (the shape-context codebook)"),
+    "settings": ((dict,), "an object (the bank's settings)"),
+    "paths": ((list,), "a list (the transition paths)"),
+    "portals": ((list,), "a list (the portals)"),
+    "models": ((list,), "a non-empty list of model entries"),
+}
+_OPTIONAL = ("codebook", "paths", "portals")  # ModelBank.from_dict has defaults for these
+_MODEL_SCHEMA: dict[str, tuple[tuple[type, ...], str]] = {
+    "name": ((str,), "a string"),
+    "gpdm": ((str,), "a file name"),
+    "samples": ((str,), "a file name"),
+    "sha256": ((dict,), "an object of file name -> sha256"),
+}
+
+
+def check_manifest(man: dict[str, Any], mpath: Path) -> None:
+    """The manifest's keys and types (module docstring), before anything is loaded: every
+    error names the manifest and the key."""
+    for key, (types, want) in _MANIFEST_SCHEMA.items():
+        if key not in man:
+            if key in _OPTIONAL:
+                continue
+            raise BankFormatError(f"{mpath}: manifest lacks {key!r}")
+        if not isinstance(man[key], types):
+            raise BankFormatError(f"{mpath}: {key!r} must be {want}, got "
+                                  f"{type(man[key]).__name__}")
+    if not all(isinstance(a, str) for a in man["actions"]):
+        raise BankFormatError(f"{mpath}: 'actions' must be a list of action names")
+    if not man["models"]:
+        raise BankFormatError(f"{mpath}: 'models' is empty")
+    for k, entry in enumerate(man["models"]):
+        if not isinstance(entry, dict):
+            raise BankFormatError(f"{mpath}: models[{k}] must be an object")
+        for key, (types, want) in _MODEL_SCHEMA.items():
+            if not isinstance(entry.get(key), types):
+                raise BankFormatError(f"{mpath}: models[{k}].{key} must be {want}, got "
+                                      f"{type(entry.get(key)).__name__}")
 
 
 def _plain_name(name: Any) -> bool:

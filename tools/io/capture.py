@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 import shutil
 import struct
@@ -36,7 +37,7 @@ from hulltrack.motion.skeleton import Motion
 from hulltrack.recon.camera import Camera
 from hulltrack.tools.io.atomic import temp_name
 from hulltrack.tools.io.calibration import load_calibration, save_calibration
-from hulltrack.tools.io.jsonio import canonical, to_jsonable, write_json
+from hulltrack.tools.io.jsonio import JSONFileError, canonical, read_json, to_jsonable, write_json
 from hulltrack.tools.io.motion_file import load_motion, save_motion
 
 FORMAT_VERSION = 1
@@ -73,6 +74,61 @@ def _read_rgb(path: Path, what: str) -> np.ndarray:
     if img is None:
         raise CaptureError(f"{path}: unreadable image ({what})")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def check_meta(meta, path: Path) -> None:
+    """capture.json against its schema (module docstring); every error names the file and
+    the key. Keys this reader does not know are left alone (a newer writer's extras)."""
+    def bad(key: str, want: str) -> CaptureError:
+        got = meta.get(key) if isinstance(meta, dict) else meta
+        return CaptureError(f"{path}: {key!r} must be {want}, got {json.dumps(got)[:60]}")
+
+    if not isinstance(meta, dict):
+        raise CaptureError(f"{path}: expected a JSON object, got {type(meta).__name__}")
+    for key in ("format_version", "fps", "n_frames", "cameras"):
+        if key not in meta:
+            raise CaptureError(f"{path}: missing {key!r}")
+    if not _is_int(meta["format_version"]) or meta["format_version"] < 1:
+        raise bad("format_version", "a whole number >= 1")
+    if meta["format_version"] > FORMAT_VERSION:
+        raise CaptureError(f"{path}: format_version {meta['format_version']} is newer than "
+                           f"this reader ({FORMAT_VERSION})")
+    if not (_is_number(meta["fps"]) and meta["fps"] > 0):
+        raise bad("fps", "a finite number > 0")
+    if not (_is_int(meta["n_frames"]) and meta["n_frames"] >= 0):
+        raise bad("n_frames", "a whole number >= 0")
+    names = meta["cameras"]
+    if not (isinstance(names, list) and names and all(isinstance(n, str) and n for n in names)):
+        raise bad("cameras", "a non-empty list of camera names")
+    if len(set(names)) != len(names):
+        raise bad("cameras", "a list of unique camera names")
+    if not isinstance(meta.get("subject", ""), str):
+        raise bad("subject", "a string")
+    labels = meta.get("labels")
+    if labels is not None:
+        if not (isinstance(labels, list) and all(isinstance(a, str) for a in labels)):
+            raise bad("labels", "null or a list of action names, one per frame")
+        if len(labels) != meta["n_frames"]:
+            raise CaptureError(f"{path}: 'labels' has {len(labels)} entries for "
+                               f"{meta['n_frames']} frames")
+    if meta.get("frames", "png") not in ("png", "video"):
+        raise bad("frames", '"png" or "video"')
+    if "volume" in meta:
+        vol = meta["volume"]
+        if not (isinstance(vol, list) and len(vol) == 2
+                and all(isinstance(c, list) and len(c) == 3 and all(map(_is_number, c))
+                        for c in vol)):
+            raise bad("volume", "[[xmin, ymin, zmin], [xmax, ymax, zmax]] (finite metres)")
+        if not all(a < b for a, b in zip(*vol)):
+            raise bad("volume", "a box with min < max on every axis")
 
 
 def settings_key(settings: dict) -> str:
@@ -167,24 +223,13 @@ class Capture:
         if not mpath.is_file():
             raise CaptureError(f"{root}: not a capture directory (no capture.json)")
         try:
-            meta = json.loads(mpath.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise CaptureError(f"{mpath}: unreadable ({exc})") from exc
-        for key in ("format_version", "fps", "n_frames", "cameras"):
-            if key not in meta:
-                raise CaptureError(f"{mpath}: missing {key!r}")
-        if int(meta["format_version"]) > FORMAT_VERSION:
-            raise CaptureError(f"{mpath}: format_version {meta['format_version']} is newer than "
-                               f"this reader ({FORMAT_VERSION})")
-        if not float(meta["fps"]) > 0 or int(meta["n_frames"]) < 0:
-            raise CaptureError(f"{mpath}: fps must be > 0 and n_frames >= 0, got "
-                               f"{meta['fps']} and {meta['n_frames']}")
-        names = [str(n) for n in meta["cameras"]]
-        if not names or len(set(names)) != len(names):
-            raise CaptureError(f"{mpath}: camera names must be unique and non-empty, got {names}")
-        labels = meta.get("labels")
-        if labels is not None and len(labels) != int(meta["n_frames"]):
-            raise CaptureError(f"{mpath}: {len(labels)} labels for {meta['n_frames']} frames")
+            meta = read_json(mpath, "capture metadata")
+        except JSONFileError as exc:
+            raise CaptureError(str(exc)) from None
+        except OSError as exc:
+            raise CaptureError(f"{mpath}: unreadable ({exc.strerror})") from None
+        check_meta(meta, mpath)
+        names = list(meta["cameras"])
         cpath = root / "calibration.json"
         if not cpath.is_file():
             raise CaptureError(f"{root}: missing calibration.json")
