@@ -33,9 +33,9 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 CLI = "import sys; from hulltrack.tools.cli import main; sys.exit(main())"
 TEMP = re.compile(r"^\..+\.\d+-[0-9a-f]{8}\.tmp(\.[A-Za-z0-9]+)?$")
@@ -45,7 +45,7 @@ VOX = ["--voxel", "0.05"]
 
 def run(args: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", CLI, *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout)
+                          capture_output=True, text=True, timeout=timeout, check=False)
 
 
 def start(args: list[str], cwd: Path) -> subprocess.Popen:
@@ -90,8 +90,8 @@ def classify(p: subprocess.CompletedProcess, marked: str | None = None,
             return Outcome("traceback", f"exit {p.returncode} with no message")
         return Outcome("clear", last[:160])
     text = p.stdout + p.stderr
-    if marked is not None and re.search(marked, text, re.I):
-        hit = next((ln for ln in text.splitlines() if re.search(marked, ln, re.I)), "")
+    if marked is not None and re.search(marked, text, re.IGNORECASE):
+        hit = next((ln for ln in text.splitlines() if re.search(marked, ln, re.IGNORECASE)), "")
         return Outcome("clear", "warned: " + hit.split("\r")[-1].strip()[:150])
     why = wrong() if wrong is not None else "exit 0"
     if why is None:
@@ -359,11 +359,11 @@ def _mount_tmpfs(where: Path, size: str) -> bool:
     if os.geteuid() != 0:
         return False
     return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                          capture_output=True).returncode == 0
+                          capture_output=True, check=False).returncode == 0
 
 
 def _umount(where: Path) -> None:
-    subprocess.run(["umount", "-l", str(where)], capture_output=True)
+    subprocess.run(["umount", "-l", str(where)], capture_output=True, check=False)
 
 
 def case_full_disk(d: Path) -> Outcome:

@@ -75,6 +75,7 @@ __all__ = [
     "surface_voxels",
     "to_open3d",
     "visual_hull",
+    "volume_coverage",
     "voxel_pixels",
     "voxel_points",
 ]
@@ -174,6 +175,24 @@ def voxel_pixels(camera: Camera, points: np.ndarray) -> tuple[np.ndarray, np.nda
     px = np.where(vis, fx, 0).astype(np.int64)
     py = np.where(vis, fy, 0).astype(np.int64)
     return px, py, vis
+
+
+def volume_coverage(camera: Camera, bounds_min, bounds_max, n: int = 9) -> tuple[float, float]:
+    """How much of the box ``[bounds_min, bounds_max]`` one camera sees: ``(fraction, extent)``.
+
+    ``fraction``: of an ``n^3`` lattice of points spanning the box (corners included), the
+    share in front of the camera and inside its image (``voxel_pixels``); ``extent``: the
+    larger side, in pixels, of the bounding rectangle of those seen points. A camera that sees
+    the box with fraction 0 or an extent of a pixel or two carves nothing: its voxels are
+    left to the other views (Sec. 2's hull is then silently the hull of fewer cameras).
+    """
+    axes = [np.linspace(a, b, n) for a, b in zip(np.ravel(bounds_min), np.ravel(bounds_max))]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    px, py, vis = voxel_pixels(camera, pts)
+    if not vis.any():
+        return 0.0, 0.0
+    extent = max(np.ptp(px[vis]), np.ptp(py[vis]))
+    return float(vis.mean()), float(extent)
 
 
 def _padded_pixels(cam: Camera, X, Y, Z) -> tuple[np.ndarray, np.ndarray]:

@@ -17,11 +17,14 @@ downstream. ``settings.json`` in the entry holds the whole key.
 the observers and collects them, or, on a hit, loads the result and replays its per-frame
 results to the observers that want them (a recording of a cached result). Observers never
 change what is computed, so ``--rrd`` and the progress bars have nothing to do with caching.
+``run`` holds the capture's ``derived/`` lock (tools/io/lock.py) while it looks up, computes
+and stores, and removes the entry when the computation fails (no empty entries are left).
 """
 
 from __future__ import annotations
 
 import hashlib
+import shutil
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,10 +32,12 @@ from typing import Any, Generic, TypeVar
 
 from hulltrack.tools.io.atomic import sweep_stale
 from hulltrack.tools.io.capture import Capture
-from hulltrack.tools.io.jsonio import canonical
+from hulltrack.tools.io.jsonio import canonical, write_json
+from hulltrack.tools.io.lock import derived_lock
 from hulltrack.tools.observers import Observer, observe
 
-__all__ = ["Entry", "Stage", "capture_inputs", "entry", "file_sha256", "file_stat", "run"]
+__all__ = ["Entry", "Stage", "capture_inputs", "discard_incomplete", "entry", "file_sha256",
+           "file_stat", "run"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -125,13 +130,36 @@ def run(where: Entry, stage: Stage[T, R], observers: Sequence[Observer] = (),
     that ``replays`` (recordings, not progress bars) see the cached result's frames.
     """
     path = where.file(stage.filename)
-    if path.is_file() and not force:
-        result = stage.load(path)
-        replaying = [o for o in observers if o.replays]
-        if replaying:
-            for _ in observe(stage.replay(result), replaying, total):
-                pass
-        return result
-    result = stage.collect(observe(stage.compute(), observers, total))
-    stage.save(path, result)
+    # one writer of a capture's derived results at a time: a second one waits, then finds
+    # the result here
+    with derived_lock(where.folder.parent.parent):
+        if path.is_file() and not force:
+            result = stage.load(path)
+            replaying = [o for o in observers if o.replays]
+            if replaying:
+                for _ in observe(stage.replay(result), replaying, total):
+                    pass
+            return result
+        _ensure(where)
+        try:
+            result = stage.collect(observe(stage.compute(), observers, total))
+            stage.save(path, result)
+        except BaseException:
+            discard_incomplete(where.folder, stage.filename)
+            raise
     return result
+
+
+def _ensure(where: Entry) -> None:
+    """The entry's folder and settings.json (a failed run of another process may have
+    discarded them since ``entry``)."""
+    where.folder.mkdir(parents=True, exist_ok=True)
+    if not where.file("settings.json").is_file():
+        write_json(where.file("settings.json"), where.key)
+
+
+def discard_incomplete(folder: Path, result: str) -> None:
+    """Remove a cache entry that holds no ``result`` (a failed or interrupted computation):
+    failed runs leave no empty ``derived/<stage>-*`` folders behind (issue 13)."""
+    if folder.is_dir() and not (folder / result).is_file():
+        shutil.rmtree(folder, ignore_errors=True)

@@ -115,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume")
     p.add_argument("--add", action="store_true",
                    help="add the --action(s) to the existing bank --out (trains only them)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bank --out")
     p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
                    help="volume descriptor units: subject (heights, radii and counts in units of "
                         "the capture's own subject) or metric (the paper's)")

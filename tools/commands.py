@@ -111,7 +111,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         actions.setdefault(name, []).append(Path(path))  # repeated: one capture per clip
     bank = pipeline.train(actions, args.out, kind=args.kind, feature=args.feature,
                           recon=_recon_settings(args), add=args.add, iters=args.iters,
-                          seed=args.seed, rrd=args.rrd, volume_norm=args.volume_norm)
+                          seed=args.seed, rrd=args.rrd, volume_norm=args.volume_norm,
+                          overwrite=args.overwrite)
     print(f"wrote bank {args.out}: {bank.kind}, {bank.feature_type}, actions {list(bank.actions)}")
     return 0
 

@@ -51,7 +51,7 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
     for kind in BANK_KINDS:
         bank_dir = out / "banks" / kind
         train(actions, bank_dir, kind=kind, feature="volume", recon=recon, iters=iters, seed=seed,
-              progress=progress)
+              progress=progress, overwrite=True)
         banks[kind] = bank_dir
     results = {}
     test = caps["test_walk_jog_walk"]

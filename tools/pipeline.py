@@ -17,6 +17,7 @@ A recording (``rrd``) observes and never changes what is computed, nor whether t
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, fields, replace
 from pathlib import Path
@@ -29,13 +30,15 @@ from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.motion.bank import add_action, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
-from hulltrack.recon.hull import Grid
+from hulltrack.recon.hull import Grid, volume_coverage
 from hulltrack.tools import cache
-from hulltrack.tools.io.bank_file import load_bank, save_bank
-from hulltrack.tools.io.capture import Capture
+from hulltrack.tools.io.atomic import OutputExistsError, atomic_path, sweep_stale
+from hulltrack.tools.io.bank_file import MANIFEST, load_bank, save_bank
+from hulltrack.tools.io.capture import Capture, CaptureError
 from hulltrack.tools.io.features import FeatureSet, load_features, save_features
 from hulltrack.tools.io.hulls import HullSet, load_hulls, save_hulls
 from hulltrack.tools.io.jsonio import read_json, write_json
+from hulltrack.tools.io.lock import bank_lock
 from hulltrack.tools.io.silhouettes import load_silhouette, save_silhouettes
 from hulltrack.tools.io.track_file import load_track, save_track
 from hulltrack.tools.observers import Observer
@@ -43,10 +46,13 @@ from hulltrack.tools.progress import ProgressBar, training_bars
 from hulltrack.tools.recon_settings import DEFAULT_RECON, ReconSettings
 from hulltrack.tools.recordings import DescribeRecording, ReconstructRecording, log_bank, log_track
 from hulltrack.tools.stages import (
+    HullEvidence,
     HullFrame,
     carve_frames,
     collect_features,
     collect_hulls,
+    frames_without_evidence,
+    hull_evidence,
     replay_features,
     replay_hulls,
     shape_context_frames,
@@ -70,6 +76,17 @@ DEFAULT_VOLUME = ((-1.1, -1.1, 0.0), (1.1, 1.1, 2.2))
 HULL_VERSION = 1
 FEATURES_VERSION = 1
 
+# A grid beyond this many voxels is refused before any work (the carver's tables would not
+# fit in memory, nor its int32 offsets): 10^8 voxels is a 4.7 mm voxel in the studio's 2.2 m
+# cube.
+MAX_VOXELS = 100_000_000
+
+# Per-frame evidence warnings shown before the summary (a long capture with no subject in
+# view would print a line per frame).
+_WARN_FRAMES = 10
+
+log = logging.getLogger(__name__)
+
 
 # --------------------------------------------------------------------------- reconstruct
 def capture_volume(cap: Capture, settings: ReconSettings) -> tuple:
@@ -82,9 +99,57 @@ def capture_volume(cap: Capture, settings: ReconSettings) -> tuple:
 
 
 def capture_grid(cap: Capture, settings: ReconSettings) -> Grid:
-    """The voxel grid of the carving volume."""
+    """The voxel grid of the carving volume (refused when larger than ``MAX_VOXELS``)."""
+    lo, hi = (np.array(v, dtype=np.float64) for v in capture_volume(cap, settings))
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
+        raise CaptureError(f"{cap.root}: the carving volume {lo.tolist()}..{hi.tolist()} is "
+                           "not a box with min < max")
+    n = np.prod(np.ceil((hi - lo) / settings.voxel))
+    if n > MAX_VOXELS:
+        raise CaptureError(f"{cap.root}: a {settings.voxel * 1000:g} mm voxel gives a grid of "
+                           f"{n:.3g} voxels, too large (at most {MAX_VOXELS:.0e}); use a larger "
+                           "--voxel")
+    return Grid.around(lo, hi, settings.voxel)
+
+
+def check_geometry(cap: Capture, settings: ReconSettings) -> None:
+    """The rig can carve the volume (issue 13): every camera sees the carving volume, and
+    the tolerance is below the number of cameras. A camera that sees none of it (behind it,
+    too far, wrong units) would silently carve nothing; a tolerance of n cameras keeps every
+    voxel."""
+    n = len(cap.cameras)
+    if settings.tolerance >= n:
+        raise CaptureError(f"{cap.root}: --tolerance {settings.tolerance} with {n} cameras keeps "
+                           f"every voxel; it must be below the number of cameras")
     lo, hi = capture_volume(cap, settings)
-    return Grid.around(np.array(lo), np.array(hi), settings.voxel)
+    blind = []
+    for cam in cap.cameras:
+        fraction, extent = volume_coverage(cam, lo, hi)
+        if fraction == 0 or extent < 2:
+            why = ("behind it or outside its image" if fraction == 0
+                   else f"{extent:.0f} px across in its image")
+            blind.append(f"{cam.name!r} ({why})")
+    if blind:
+        raise CaptureError(f"{cap.calibration_path}: camera(s) {', '.join(blind)} do not see the "
+                           f"carving volume {[list(lo), list(hi)]}; check their R, t and the "
+                           "file's units, or capture.json's 'volume'")
+
+
+def warn_evidence(cap: Capture, ev: HullEvidence) -> None:
+    """A warning per frame whose hull is empty, fills the grid or touches the volume's
+    boundary (the first few of each), and a summary."""
+    if ev.ok:
+        return
+    kinds = (("empty", ev.empty, "the hull is empty (no subject in some view?)"),
+             ("full", ev.full, "the hull fills most of the grid (the views do not carve it)"),
+             ("boundary", ev.boundary,
+              "the hull touches the volume's boundary (the subject leaves the volume?)"))
+    for _, frames, what in kinds:
+        for i in frames[:_WARN_FRAMES]:
+            log.warning("%s: frame %d: %s", cap.root, i, what)
+    log.warning("%s: of %d hulls, %s", cap.root, ev.n_frames,
+                ", ".join(f"{len(f)} {name}" + (f" (frames {list(f[:20])})" if f else "")
+                          for name, f, _ in kinds))
 
 
 def hull_entry(cap: Capture, settings: ReconSettings = DEFAULT_RECON,
@@ -134,8 +199,10 @@ def reconstruct(cap: Capture, settings: ReconSettings = DEFAULT_RECON, rrd: Path
 
 def _reconstruct(cap: Capture, settings: ReconSettings, rrd: Path | None, skip_bad_frames: bool,
                  progress: bool, force: bool) -> tuple[cache.Entry, HullSet]:
-    where = hull_entry(cap, settings, skip_bad_frames)
+    check_geometry(cap, settings)
     grid = capture_grid(cap, settings)
+    sweep_stale(cap.root / "derived")
+    where = hull_entry(cap, settings, skip_bad_frames)
     silhouettes = where.file("silhouettes")
 
     def compute() -> Iterator[HullFrame]:
@@ -149,7 +216,9 @@ def _reconstruct(cap: Capture, settings: ReconSettings, rrd: Path | None, skip_b
     observers: list[Observer] = [ProgressBar("reconstruct", enabled=progress)]
     if rrd is not None:
         observers.append(ReconstructRecording(rrd, cap, grid, silhouettes))
-    return where, cache.run(where, stage, observers, total=cap.n_frames, force=force)
+    hulls = cache.run(where, stage, observers, total=cap.n_frames, force=force)
+    warn_evidence(cap, hull_evidence(hulls))
+    return where, hulls
 
 
 # --------------------------------------------------------------------------- describe
@@ -241,8 +310,35 @@ def _bank_recon(bank) -> ReconSettings | None:
 def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "independent",
           feature: str = "volume", recon: ReconSettings = DEFAULT_RECON, add: bool = False,
           iters: int | None = None, seed: int = 0, rrd: Path | None = None,
-          progress: bool = True, camera: str | None = None, volume_norm: str = "subject"):
+          progress: bool = True, camera: str | None = None, volume_norm: str = "subject",
+          overwrite: bool = False):
     """Train (or extend, ``add``) a model bank from training captures per action (Sec. 4.4).
+
+    ``out`` is locked for the whole run (``tools.io.lock.bank_lock``): a second writer of the
+    same bank is told at once (``LockedError``). A bank already at ``out`` is extended with
+    ``add``, replaced with ``overwrite``, and otherwise an ``OutputExistsError`` (before any
+    work). Temp files of a killed writer beside and in ``out`` are swept first.
+    """
+    out = Path(out)
+    if kind not in registry.BANK_KINDS:
+        raise ValueError(f"unknown bank kind {kind!r}; one of {registry.BANK_KINDS}")
+    if add and overwrite:
+        raise ValueError("train: --add and --overwrite exclude each other")
+    with bank_lock(out):
+        sweep_stale(out.parent)
+        sweep_stale(out)
+        if not (add or overwrite) and out.is_dir() and any(out.iterdir()):
+            what = "a bank" if (out / MANIFEST).is_file() else "a non-empty folder"
+            raise OutputExistsError(f"{out}: {what} is there already; pass --add to add "
+                                    "actions to it or --overwrite to replace it")
+        return _train(actions, out, kind, feature, recon, add, iters, seed, rrd, progress,
+                      camera, volume_norm)
+
+
+def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, feature: str,
+           recon: ReconSettings, add: bool, iters: int | None, seed: int, rrd: Path | None,
+           progress: bool, camera: str | None, volume_norm: str):
+    """The body of ``train`` (the bank locked).
 
     The bank's settings remember each action's captures, the reconstruction settings and the
     shape-context camera, so that ``--add`` can rebuild the earlier actions' training data
@@ -252,8 +348,6 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
     settings so that tracking describes the test capture the same way; ``--add`` keeps the
     bank's.
     """
-    if kind not in registry.BANK_KINDS:
-        raise ValueError(f"unknown bank kind {kind!r}; one of {registry.BANK_KINDS}")
     bank = load_bank(out, expect_feature_type=feature) if add else None
     if bank is not None:
         recon = _bank_recon(bank) or recon
@@ -310,6 +404,9 @@ def _track_recon(bank, bank_dir: Path,
     """The bank's reconstruction settings; ``requested`` (settings, or some of their fields)
     must agree with them: features made otherwise would not be the ones the bank learned."""
     own = _bank_recon(bank)
+    if own is None:
+        log.warning("%s: the bank does not record its reconstruction settings; tracking "
+                    "assumes %s", bank_dir, "the requested ones" if requested else "the defaults")
     if requested is None:
         return own or DEFAULT_RECON
     asked = asdict(requested) if isinstance(requested, ReconSettings) else dict(requested)
@@ -329,7 +426,10 @@ def _track_recon(bank, bank_dir: Path,
 
 def bank_volume_norm(bank) -> str:
     """The volume descriptor's units a bank was trained with; a bank that does not say is
-    older than the subject normalization, so "metric"."""
+    older than the subject normalization, so "metric" (said in a warning)."""
+    if "volume_norm" not in bank.settings and bank.feature_type == "volume":
+        log.warning("the bank does not record its volume normalization: it is older than the "
+                    "subject normalization, so 'metric' is assumed")
     return str(bank.settings.get("volume_norm", "metric"))
 
 
@@ -337,9 +437,20 @@ def capture_features(cap: Capture, bank, recon: ReconSettings,
                      progress: bool = True) -> tuple[np.ndarray, HullSet]:
     """(T, F) raw features of a capture in the bank's feature type, and its hulls."""
     camera = bank.settings.get("camera")
-    fs, hulls = describe(cap, recon, feature=bank.feature_type,
-                         camera=camera if camera in cap.camera_names else None, progress=progress,
-                         volume_norm=bank_volume_norm(bank))
+    if bank.feature_type == "shape-context":
+        # the bank learned one view's contours: another camera's would be other features
+        # (issue 13: a missing camera used to be replaced by the first, without a word)
+        if not camera:
+            raise CaptureError("the shape-context bank does not say which camera it learned; "
+                               "retrain it")
+        if camera not in cap.camera_names:
+            raise CaptureError(f"{cap.root}: the bank's shape contexts are of camera {camera!r}, "
+                               f"which this capture does not have (cameras: "
+                               f"{cap.camera_names})")
+    else:
+        camera = None  # volume features are of all views: the camera plays no part
+    fs, hulls = describe(cap, recon, feature=bank.feature_type, camera=camera,
+                         progress=progress, volume_norm=bank_volume_norm(bank))
     if bank.feature_type == "volume":
         return fs.values, hulls
     return fs.bof(Codebook.from_dict(bank.codebook)), hulls
@@ -396,14 +507,37 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     """
     if method not in registry.METHODS:
         raise ValueError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
+    try:
+        return _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress,
+                      compare, keep_particles, oracle)
+    except BaseException:
+        if out is not None and Path(out).parent.parent.name == "derived":
+            # the default track folder made for this run (default_track_path)
+            cache.discard_incomplete(Path(out).parent, Path(out).name)
+        raise
+
+
+def _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress, compare,
+           keep_particles, oracle) -> TrackResult:
+    """The body of ``track``."""
     cap = Capture.open(capture)
-    bank = load_bank(bank_dir)
+    with bank_lock(bank_dir, wait=True, shared=True):  # not while a train rewrites it
+        bank = load_bank(bank_dir)
     need = registry.METHOD_BANK_KIND[method]
     if bank.kind != need:
         raise ValueError(f"{bank_dir}: method {method} needs a {need!r} bank, this one is "
                          f"{bank.kind!r} (hulltrack train --kind {need})")
     recon = _track_recon(bank, Path(bank_dir), recon)
     raw, hulls = capture_features(cap, bank, recon, progress)
+    blind = frames_without_evidence(hulls, raw)
+    if len(blind) == len(raw):
+        raise CaptureError(f"{cap.root}: no evidence to track: all {len(raw)} frames have an "
+                           "empty hull or zero features (is the subject in view of the cameras, "
+                           "are the backgrounds right?)")
+    if len(blind):
+        log.warning("%s: %d of %d frames have no evidence (empty hull or zero features): %s; "
+                    "the track follows the dynamics alone there", cap.root, len(blind),
+                    len(raw), blind[:20].tolist())
     hold = _oracle_models(cap, bank) if oracle else None
     bar = ProgressBar(f"track {method}", enabled=progress)
     keep = rrd is not None if keep_particles is None else keep_particles
@@ -414,17 +548,25 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     finally:
         bar.finish()
     if out is not None:
-        out = Path(out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        save_track(result, out)
-        write_json(out.with_suffix(".json"), {"capture": str(Path(capture).resolve()),
-                                              "bank": str(Path(bank_dir).resolve()),
-                                              "method": method, "particles": particles,
-                                              "seed": seed})
+        save_track_with_sidecar(result, Path(out), {
+            "capture": str(Path(capture).resolve()), "bank": str(Path(bank_dir).resolve()),
+            "method": method, "particles": particles, "seed": seed,
+            "frames_without_evidence": blind.tolist()})
     if rrd is not None:
         log_track(cap, bank, result, hulls, rrd, compare=_load_compared(compare),
                   progress=progress)
     return result
+
+
+def save_track_with_sidecar(result: TrackResult, out: Path, meta: dict) -> None:
+    """The track file and its sidecar ``.json``, committed together: the sidecar records the
+    track file's sha256 and is renamed into place first, so an interrupted write leaves a
+    pair that ``evaluate`` recognizes as not belonging together, never a silent mismatch."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    sweep_stale(out.parent)
+    with atomic_path(out) as tmp:
+        save_track(result, tmp)
+        write_json(out.with_suffix(".json"), {**meta, "track_sha256": cache.file_sha256(tmp)})
 
 
 def respread_message(result: TrackResult) -> str | None:
@@ -447,14 +589,27 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None) -
     if isinstance(track, TrackResult):
         if capture is None:
             raise ValueError("evaluate: a TrackResult needs its capture")
-        result, name = track, None
+        result, name, blind = track, None, []
     else:
         path = Path(track)
         meta_path = path.with_suffix(".json")
         if not meta_path.exists():
             raise FileNotFoundError(f"{meta_path}: the track's sidecar (capture, bank) is missing")
         meta = read_json(meta_path, "track sidecar")
+        if not isinstance(meta, dict) or "capture" not in meta:
+            raise CaptureError(f"{meta_path}: not a track sidecar (no 'capture')")
+        digest = meta.get("track_sha256")
+        if digest is not None and cache.file_sha256(path) != digest:
+            raise CaptureError(f"{path}: the track and its sidecar {meta_path.name} do not belong "
+                               "together (an interrupted write?); track again")
+        blind = meta.get("frames_without_evidence") or []
         result, name = load_track(path), str(path)
+        if len(blind) >= result.n_frames:
+            raise CaptureError(f"{path}: the track had no evidence (all {result.n_frames} frames "
+                               "without features): there is no error to report")
+        if blind:
+            log.warning("%s: %d of %d frames were tracked without evidence (empty hull or zero "
+                        "features)", path, len(blind), result.n_frames)
         capture = meta["capture"] if capture is None else capture
     cap = capture if isinstance(capture, Capture) else Capture.open(capture)
     truth = cap.motion()
@@ -464,6 +619,7 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None) -
     report = {"track": name, "method": result.method, "frames": result.n_frames,
               "rms_mm": float(err.rms_mm), "per_frame_mm": err.per_frame_mm.tolist(),
               "respread_frames": int(np.sum(result.respread)),
+              "frames_without_evidence": None if name is None else len(blind),
               "selection_accuracy": None, "selection_accuracy_away": None}
     labels = cap.labels or truth.labels
     if labels:

@@ -9,6 +9,9 @@ collected (cached) result back into its per-frame records for observers.
   (recon/; issue 3), sparse as linear voxel indices.
 - ``volume_frames``: the cylindrical volume descriptor of each hull (Sec. 5.1, issue 4).
 - ``shape_context_frames``: contour points and shape contexts of one view's silhouettes.
+- ``hull_evidence`` / ``frames_without_evidence``: which frames' hulls are empty, fill the
+  grid or touch the volume's boundary, and which frames have nothing to track (issue 13); the
+  edges warn and refuse on them.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from hulltrack.tools.io.features import FeatureSet
 from hulltrack.tools.io.hulls import HullSet
 from hulltrack.tools.recon_settings import ReconSettings
 
-__all__ = ["FeatureFrame", "HullFrame", "carve_frames", "collect_features", "collect_hulls",
+__all__ = ["FULL_FRACTION", "FeatureFrame", "HullEvidence", "HullFrame", "carve_frames",
+           "collect_features", "collect_hulls", "frames_without_evidence", "hull_evidence",
            "hull_scale", "replay_features", "replay_hulls", "shape_context_frames",
            "volume_frames"]
 
@@ -106,6 +110,61 @@ def replay_hulls(hulls: HullSet) -> Iterator[HullFrame]:
     """The HullFrames of a collected HullSet (without images and masks)."""
     for i in range(len(hulls)):
         yield HullFrame(i, hulls.body[i], hulls.surface[i], error=hulls.bad_frames.get(i))
+
+
+@dataclass(frozen=True)
+class HullEvidence:
+    """What the hulls of a capture say about the subject being seen (issue 13).
+
+    Attributes
+    ----------
+    n_frames : frames looked at
+    empty : frames whose hull has no voxel (no subject in some view, or a skipped frame)
+    full : frames whose hull fills more than ``FULL_FRACTION`` of the grid (the views do not
+        carve: a volume they do not see, a tolerance too high)
+    boundary : frames whose hull touches a side or the top of the volume (the subject leaves
+        it; the floor, where the feet stand, does not count)
+    """
+
+    n_frames: int
+    empty: tuple[int, ...]
+    full: tuple[int, ...]
+    boundary: tuple[int, ...]
+
+    @property
+    def ok(self) -> bool:
+        return not (self.empty or self.full or self.boundary)
+
+
+FULL_FRACTION = 0.5
+
+
+def hull_evidence(hulls: HullSet, full_fraction: float = FULL_FRACTION) -> HullEvidence:
+    """The empty, overfull and boundary-touching hulls of a HullSet (``HullEvidence``)."""
+    n = len(hulls)
+    counts = np.array([len(b) for b in hulls.body], dtype=np.int64)
+    shape = np.asarray(hulls.shape)
+    touching = np.zeros(n, dtype=bool)
+    if counts.sum():
+        idx = np.concatenate(hulls.body)
+        frame = np.repeat(np.arange(n), counts)
+        i, j, k = np.unravel_index(idx, hulls.shape)
+        edge = (i == 0) | (i == shape[0] - 1) | (j == 0) | (j == shape[1] - 1) | (k == shape[2] - 1)
+        touching = np.bincount(frame, weights=edge, minlength=n) > 0
+    return HullEvidence(n, tuple(np.flatnonzero(counts == 0).tolist()),
+                        tuple(np.flatnonzero(counts > full_fraction * np.prod(shape)).tolist()),
+                        tuple(np.flatnonzero(touching).tolist()))
+
+
+def frames_without_evidence(hulls: HullSet, features: np.ndarray) -> np.ndarray:
+    """(K,) frames with nothing to track: an empty hull, or a feature row that is all zero or
+    not finite (a subject outside every view gives zero features)."""
+    features = np.asarray(features, dtype=np.float64).reshape(len(features), -1)
+    blank = ~np.isfinite(features).all(axis=1) | ~np.any(features != 0, axis=1)
+    empty = np.array([len(b) == 0 for b in hulls.body], dtype=bool)
+    if len(empty) == len(blank):
+        blank |= empty
+    return np.flatnonzero(blank)
 
 
 # --------------------------------------------------------------------------- features

@@ -26,8 +26,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_dir", "atomic_path", "is_temp_name", "save_npz", "sweep_stale", "temp_name",
+__all__ = ["OutputExistsError", "atomic_dir", "atomic_path", "is_temp_name", "save_npz", "sweep_stale", "temp_name",
            "write_bytes", "write_image", "write_text"]
+
+class OutputExistsError(ValueError):
+    """An output that is there already and that this command was not asked to replace."""
+
 
 _TEMP = re.compile(r"^\..+\.(\d+)-[0-9a-f]{8}\.tmp(\.[A-Za-z0-9]+)?$")
 

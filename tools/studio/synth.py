@@ -17,6 +17,7 @@ from tqdm import tqdm
 
 from hulltrack.motion.skeleton import Motion, heading, remove_heading
 from hulltrack.recon.camera import Camera, ring_rig
+from hulltrack.tools.io.atomic import OutputExistsError, sweep_stale
 from hulltrack.tools.io.capture import CaptureWriter
 from hulltrack.tools.studio.body import BodyModel, BodyShape
 from hulltrack.tools.studio.render import StudioConfig, StudioRenderer
@@ -115,6 +116,10 @@ def synthesize_capture(
     -------
     Path of the capture directory.
     """
+    out = Path(out_dir)
+    sweep_stale(out.parent)  # the temp folders of a killed synth
+    if out.exists() and not overwrite:
+        raise OutputExistsError(f"{out}: exists already; choose another --out or remove it")
     if abs(motion.fps - fps) > 1e-9:
         from hulltrack.motion.resample import resample
 
@@ -143,7 +148,6 @@ def synthesize_capture(
         lo, hi = pos.reshape(-1, 3).min(axis=0) - 0.45, pos.reshape(-1, 3).max(axis=0) + 0.45
         lo[2], hi[2] = 0.0, max(hi[2], 2.0)
         meta["volume"] = [lo.round(3).tolist(), hi.round(3).tolist()]
-    out = Path(out_dir)
     with renderer, CaptureWriter(out, cams, fps, subject=placed.skeleton.name,
                                  labels=placed.labels, video=video, overwrite=overwrite,
                                  metadata=meta) as writer:
