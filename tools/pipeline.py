@@ -254,6 +254,10 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
     if camera not in cap.camera_names:
         raise ValueError(f"{cap.root}: no camera {camera!r} (cameras: {cap.camera_names})")
     hull_where, hulls = _reconstruct(cap, recon, None, skip_bad_frames, progress, False)
+    if not any(len(b) for b in hulls.body):
+        raise CaptureError(f"{cap.root}: no evidence to describe: all {len(hulls)} hulls are "
+                           "empty (is the subject in view of the cameras, are the backgrounds "
+                           "right?)")
     where = feature_entry(cap, hull_where, feature, camera, volume_norm)
 
     def compute():

@@ -19,6 +19,7 @@ disk).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
@@ -399,7 +400,12 @@ class Capture:
                 raise CaptureError(f"{spath}: holds other settings than its hash says")
             if old is not None:
                 return folder
-        write_json(spath, json.loads(key))
+        try:
+            write_json(spath, json.loads(key))
+        except BaseException:
+            with contextlib.suppress(OSError):  # a full disk leaves no empty entry behind
+                folder.rmdir()
+            raise
         return folder
 
 
