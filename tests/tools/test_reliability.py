@@ -354,8 +354,55 @@ def test_kill_train_then_rerun_and_two_trains_at_once(tiny, bank, tmp_path):
     assert "Traceback" not in loser and re.search(r"bank: (pid \d+ is writing it|a bank is there)",
                                                   loser), loser
     assert [p.name for p in tmp_path.rglob("*") if is_temp_name(p.name)] == []
-    mine = {f.name: f.read_bytes() for f in out.glob("model_*")}
     ref = tmp_path / "ref"
     pipeline.train({"walk": tiny}, ref, recon=COARSE, iters=3, progress=False)
-    assert mine == {f.name: f.read_bytes() for f in ref.glob("model_*")}
+    assert _bank_state(out) == _bank_state(ref)
+
+
+# --------------------------------------------------------------------------- determinism
+def _bank_state(d: Path) -> dict:
+    """A bank's learned content, bit for bit: the sample files' bytes and every GPDM tensor
+    and number (not the file bytes: torch.save writes a random serialization id, and the
+    training report a wall time)."""
+    import torch
+
+    def plain(x):
+        if isinstance(x, dict):
+            return {k: plain(v) for k, v in x.items() if k != "seconds"}
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        if isinstance(x, torch.Tensor):
+            return (str(x.dtype), tuple(x.shape), x.numpy().tobytes())
+        return x
+
+    state = {f.name: f.read_bytes() for f in d.glob("model_*.samples.npz")}
+    state |= {f.name: plain(torch.load(f, weights_only=True)) for f in d.glob("model_*.gpdm")}
+    return state
+
+
+def _arrays(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: z[k].tobytes() + str(z[k].dtype).encode() for k in z.files}
+
+
+def test_same_inputs_and_seed_give_bit_identical_stages(tiny, tmp_path):
+    """reconstruct, describe, train and track twice on one machine: the same bits (the npz
+    files' zip timestamps aside, the arrays are compared byte for byte)."""
+    cap = Capture.open(tiny)
+    pipeline.reconstruct(cap, COARSE, progress=False)
+    hull_file = pipeline.hull_entry(cap, COARSE).file("hulls.npz")
+    first = _arrays(hull_file)
+    pipeline.reconstruct(cap, COARSE, progress=False, force=True)
+    assert _arrays(hull_file) == first
+    fs1, _ = pipeline.describe(cap, COARSE, progress=False)
+    fs2, _ = pipeline.describe(cap, COARSE, progress=False, force=True)
+    assert fs1.values.tobytes() == fs2.values.tobytes()
+    banks = [tmp_path / f"b{k}" for k in range(2)]
+    for b in banks:
+        pipeline.train({"walk": tiny}, b, recon=COARSE, iters=3, progress=False)
+    assert _bank_state(banks[0]) == _bank_state(banks[1])
+    tracks = [tmp_path / f"t{k}.npz" for k in range(2)]
+    for b, t in zip(banks, tracks):
+        pipeline.track(tiny, b, method="M5", particles=20, seed=3, out=t, progress=False)
+    assert _arrays(tracks[0]) == _arrays(tracks[1])
 
