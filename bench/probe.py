@@ -346,7 +346,7 @@ def case_kill_train(d: Path) -> Outcome:
     if bank.exists() and not (bank / "manifest.json").is_file():
         return Outcome("partial", "half-written bank after SIGKILL")
     q = run(["train", "--action", f"walk={FIX.base}", "--out", bank, "--iters", "5", *VOX], d)
-    o = classify(q)
+    o = classify(q, None, lambda: None)
     if o.kind != "clear":
         return o
     left = leftovers(d)
@@ -385,7 +385,7 @@ def case_full_disk(d: Path) -> Outcome:
                 pass
         (m / "fill").unlink()
         with open(m / "fill", "wb") as f:
-            f.write(b"\0" * (size_free(m) - 40_000))
+            f.write(b"\0" * (size_free(m) - 8192))
         p = run(["reconstruct", c, *VOX], d)
         o = classify(p)
         left = leftovers(m)

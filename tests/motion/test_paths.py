@@ -112,11 +112,13 @@ def test_end_points_are_local_maxima_below_the_threshold(clips):
     assert pairs
     d = [dist[i, j] for i, j in pairs]
     assert d == sorted(d)                     # most similar first
+    # the library computes its distances its own way: ties hold up to rounding
+    eps = 1e-9 * dist.max()
     for i, j in pairs:
-        assert dist[i, j] <= thr
+        assert dist[i, j] <= thr + eps
         assert 2 <= i < len(pa) - 2 and 2 <= j < len(pb) - 2
         win = dist[max(0, i - r):i + r + 1, max(0, j - r):j + r + 1]
-        assert dist[i, j] <= win.min()
+        assert dist[i, j] <= win.min() + eps
     # one cycle pair gives one or a few pairs: at most ~3 per (walk cycle x jog cycle) cell
     cells = (len(pa) / 32.0) * (len(pb) / 21.0)
     assert len(pairs) <= 3 * cells
@@ -125,8 +127,7 @@ def test_end_points_are_local_maxima_below_the_threshold(clips):
     strict = find_end_points(pa, pb, threshold=(d[0] + d[1]) / 2, max_pairs=None)
     assert strict == pairs[:1]
     pct = find_end_points(pa, pb, rule="percentile", factor=1.0, max_pairs=None)
-    assert set(pct) <= set(pairs) | set(pct) and all(dist[i, j] <= np.percentile(dist, 1.0)
-                                                      for i, j in pct)
+    assert pct and all(dist[i, j] <= np.percentile(dist, 1.0) + eps for i, j in pct)
 
 
 # ------------------------------------------------------------------------------- synthesis

@@ -203,7 +203,8 @@ def test_sequence_labels_transitions_and_continuity():
         within = max(np.linalg.norm(np.diff(procedural_motion(a, 90, seed=1).positions(), axis=0),
                                     axis=2).max() for a in (prev, cur))
         # no joint jumps more at a transition than the two actions move within themselves
-        assert step[start - 1:stop].max() <= within
+        # (equal up to rounding where the largest step is one of an action's own: a tolerance)
+        assert step[start - 1:stop].max() <= within * (1 + 1e-9)
     # the blend really happens over the window: the frames inside differ from both actions
     walk = procedural_sequence([("walk", 120)], seed=1, transition_frames=15)
     jog_part = procedural_sequence([("jog", 120)], seed=1, transition_frames=15)
