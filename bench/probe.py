@@ -41,6 +41,7 @@ CLI = "import sys; from hulltrack.tools.cli import main; sys.exit(main())"
 TEMP = re.compile(r"^\..+\.\d+-[0-9a-f]{8}\.tmp(\.[A-Za-z0-9]+)?$")
 SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 VOX = ["--voxel", "0.05"]
+NO_CACHE = shutil.ignore_patterns("derived")
 
 
 def run(args: list[str], cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -132,8 +133,9 @@ class Fixture:
         shutil.rmtree(self.base / "derived", ignore_errors=True)
 
     def capture(self, d: Path) -> Path:
+        """A copy of the base capture without its cache (cases train on the base)."""
         c = d / "cap"
-        shutil.copytree(self.base, c)
+        shutil.copytree(self.base, c, ignore=NO_CACHE)
         return c
 
 
@@ -320,7 +322,7 @@ def case_kill_reconstruct(d: Path) -> Outcome:
         return classify(q)
     # the rerun must give the result of a clean run
     clean = d / "clean"
-    shutil.copytree(FIX.base, clean)
+    shutil.copytree(FIX.base, clean, ignore=NO_CACHE)
     run(["reconstruct", clean, *VOX], d)
     a = sorted(c.glob("derived/hull-*/hulls.npz"))
     b = sorted(clean.glob("derived/hull-*/hulls.npz"))
@@ -373,7 +375,7 @@ def case_full_disk(d: Path) -> Outcome:
     try:
         c = m / "cap"
         try:
-            shutil.copytree(FIX.base, c)
+            shutil.copytree(FIX.base, c, ignore=NO_CACHE)
         except OSError:
             pass
         # fill what is left
@@ -406,7 +408,7 @@ def case_read_only(d: Path) -> Outcome:
     if not _mount_tmpfs(m, "64m"):
         return Outcome("skipped", "needs root and tmpfs")
     try:
-        shutil.copytree(FIX.base, m / "cap")
+        shutil.copytree(FIX.base, m / "cap", ignore=NO_CACHE)
         subprocess.run(["mount", "-o", "remount,ro", str(m)], check=True)
         p = run(["reconstruct", m / "cap", *VOX], d)
         return classify(p)
