@@ -199,6 +199,8 @@ def reconstruct(cap: Capture, settings: ReconSettings = DEFAULT_RECON, rrd: Path
 
 def _reconstruct(cap: Capture, settings: ReconSettings, rrd: Path | None, skip_bad_frames: bool,
                  progress: bool, force: bool) -> tuple[cache.Entry, HullSet]:
+    if cap.n_frames == 0:
+        raise CaptureError(f"{cap.root / 'capture.json'}: n_frames is 0, nothing to reconstruct")
     check_geometry(cap, settings)
     grid = capture_grid(cap, settings)
     sweep_stale(cap.root / "derived")
@@ -354,7 +356,15 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
     """
     bank = load_bank(out, expect_feature_type=feature) if add else None
     if bank is not None:
-        recon = _bank_recon(bank) or recon
+        own = _bank_recon(bank)
+        if own is not None and recon not in (own, DEFAULT_RECON):
+            # asked for other settings than the bank's: the new model would learn other features
+            raise ValueError(f"{out}: --add trains with the bank's reconstruction settings "
+                             f"({own}), not {recon}")
+        recon = own or recon
+        if camera is not None and bank.settings.get("camera", camera) != camera:
+            raise ValueError(f"{out}: the bank's camera is {bank.settings['camera']!r}, not "
+                             f"{camera!r}")
         camera = bank.settings.get("camera", camera)
         volume_norm = bank_volume_norm(bank)
         clash = sorted(set(actions) & set(bank.actions))
