@@ -46,6 +46,14 @@ def _floats(tokens: list[str], n: int, src: str, ln: int, what: str) -> list[flo
     return vals
 
 
+def _axis_order(token: str, src: str, ln: int) -> str:
+    """An axis order such as XYZ (three distinct axes), checked where it is read."""
+    order = token.upper()
+    if len(order) != 3 or set(order) != set("XYZ"):
+        raise ValueError(f"{src}: line {ln}: axis order {token!r} is not a permutation of XYZ")
+    return order
+
+
 def read_asf(path: str | Path) -> SourceSkeleton:
     """Read an Acclaim skeleton file into a SourceSkeleton (metres, source Y-up axes).
 
@@ -88,7 +96,7 @@ def read_asf(path: str | Path) -> SourceSkeleton:
             if key == "order":
                 root["order"] = [t.upper() for t in tok[1:]]
             elif key == "axis":
-                root["axis"] = tok[1].upper() if len(tok) > 1 else "XYZ"
+                root["axis"] = _axis_order(tok[1] if len(tok) > 1 else "XYZ", src, ln)
             elif key in ("position", "orientation"):
                 root[key] = _floats(tok[1:], 3, src, ln, key)
         elif section == "bonedata":
@@ -117,7 +125,7 @@ def read_asf(path: str | Path) -> SourceSkeleton:
                     raise ValueError(f"{src}: line {ln}: implausible bone length {tok[1]}")
             elif key == "axis":
                 bone["axis"] = _floats(tok[1:], 3, src, ln, "axis")
-                bone["axis_order"] = tok[4].upper() if len(tok) > 4 else "XYZ"
+                bone["axis_order"] = _axis_order(tok[4] if len(tok) > 4 else "XYZ", src, ln)
             elif key == "dof":
                 for d in tok[1:]:
                     if d.lower() not in _DOF or d.lower().startswith("t"):
