@@ -113,6 +113,8 @@ def read_asf(path: str | Path) -> SourceSkeleton:
             elif bone is None:
                 raise ValueError(f"{src}: line {ln}: {tok[0]!r} outside a bone block")
             elif key == "name":
+                if len(tok) < 2:
+                    raise ValueError(f"{src}: line {ln}: 'name' without a name")
                 bone["name"] = tok[1]
             elif key == "direction":
                 d = np.asarray(_floats(tok[1:], 3, src, ln, "direction"))

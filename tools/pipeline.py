@@ -122,6 +122,12 @@ def check_geometry(cap: Capture, settings: ReconSettings) -> None:
         raise CaptureError(f"{cap.root}: --tolerance {settings.tolerance} with {n} cameras keeps "
                            f"every voxel; it must be below the number of cameras")
     lo, hi = capture_volume(cap, settings)
+    inside = [c.name for c in cap.cameras if np.all((c.center > lo) & (c.center < hi))]
+    if inside:
+        # a studio camera looks at the volume from outside; one within it is mis-scaled
+        # (t in mm read as m, issue 13) or mis-placed
+        raise CaptureError(f"{cap.calibration_path}: camera(s) {inside} sit inside the carving "
+                           f"volume {[list(lo), list(hi)]}; check the file's units and t")
     blind = []
     for cam in cap.cameras:
         fraction, extent = volume_coverage(cam, lo, hi)

@@ -101,6 +101,15 @@ def test_a_volume_no_camera_sees_and_a_tolerance_of_every_camera_are_refused(tin
         pipeline.reconstruct(Capture.open(cap_dir), COARSE, progress=False)
 
 
+def test_a_calibration_in_mm_read_as_metres_is_refused(tiny, tmp_path):
+    """t in millimetres under "units": "m" puts the ring inside the volume (and vice versa
+    for "mm" on a file in metres): refused, not carved."""
+    cap_dir = _copy(tiny, tmp_path)
+    _edit(cap_dir / "calibration.json", lambda d: d.update(units="mm"))
+    with pytest.raises(CaptureError, match=r"\['cam0', 'cam1', 'cam2', 'cam3'\] sit inside"):
+        pipeline.reconstruct(Capture.open(cap_dir), COARSE, progress=False)
+
+
 def test_a_grid_too_large_is_refused_before_any_work(tiny):
     with pytest.raises(CaptureError, match=r"0\.2 mm voxel .* too large"):
         pipeline.reconstruct(Capture.open(tiny), ReconSettings(voxel=0.0002), progress=False)

@@ -121,7 +121,7 @@ def load_calibration(path: str | os.PathLike) -> list[Camera]:
             f"{path}: format_version {version!r} (this reader knows {FORMAT_VERSION})"
         )
     units = doc.get("units", "m")
-    if units not in UNITS:
+    if not isinstance(units, str) or units not in UNITS:
         raise CalibrationError(f"{path}: units {units!r} unknown; one of {sorted(UNITS)} "
                                "(the translations t are in these units)")
     scale = UNITS[units]
