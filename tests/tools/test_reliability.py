@@ -250,9 +250,10 @@ def test_writers_of_one_capture_wait_for_each_other(tiny, tmp_path):
 
 
 def test_locks_are_reentrant_in_one_process(tmp_path):
-    with locked(tmp_path / "l", "x"), locked(tmp_path / "l", "x", wait=False):
-        with derived_lock(tmp_path), derived_lock(tmp_path, shared=True):
-            pass
+    # not re-entrant, the inner non-waiting lock would raise LockedError
+    with locked(tmp_path / "l", "x"), locked(tmp_path / "l", "x", wait=False), \
+            derived_lock(tmp_path), derived_lock(tmp_path, shared=True):
+        pass
     with bank_lock(tmp_path / "bank"), bank_lock(tmp_path / "bank"):
         pass
 
