@@ -357,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the feature type the bank learns")
     p.add_argument("--add", action="store_true",
                    help="add the --action(s) to the existing bank --out (trains only them)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing bank --out")
     _volume_norm(p)
     p.add_argument("--iters", type=positive_int, default=None,
                    help="L-BFGS iterations per model (default: GPDMConfig's)")

@@ -17,13 +17,11 @@ dict`` of its summary fields; ``STAGE_ORDER`` is the order a capture's stages ru
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
 import os
 import resource
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -37,6 +35,7 @@ from hulltrack.tools.io.atomic import is_temp_name
 from hulltrack.tools.io.bank_file import load_bank
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import canonical, read_json, write_json
+from hulltrack.tools.io.lock import derived_lock
 from hulltrack.tools.io.track_file import load_track
 from hulltrack.tools.recon_settings import DEFAULT_RECON, ReconSettings
 
@@ -121,21 +120,14 @@ def resolve_settings(bank: Path | None = None, recon: dict | None = None,
                          particles, seed)
 
 
-@contextlib.contextmanager
-def capture_lock(capture: Path) -> Iterator[None]:
-    """An exclusive ``flock`` on ``capture/derived/.batch.lock`` for the block (blocking).
+def capture_lock(capture: Path):
+    """The capture's ``derived/`` lock (``tools.io.lock.derived_lock``) for a whole task.
 
     The graph never runs two stages of one capture at once; this lock makes two batches on
-    the same capture (or a task re-run while a lost worker still writes) take turns.
+    the same capture (or a task re-run while a lost worker still writes) take turns. It is
+    re-entrant within the process, so the cache's own use of it inside the task is free.
     """
-    folder = Path(capture) / "derived"
-    folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / ".batch.lock", "a+") as f:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+    return derived_lock(capture)
 
 
 # --------------------------------------------------------------------------- the stages
