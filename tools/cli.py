@@ -19,6 +19,7 @@ from pathlib import Path
 from hulltrack.descriptors.volume import VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
+from hulltrack.tools.rrd_options import add_recording_args
 from hulltrack.tools.subjects import SUBJECTS
 
 
@@ -153,6 +154,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=_size, default=(512, 384))
     p.add_argument("--particles", type=int, default=500)
     p.add_argument("--seed", type=int, default=0)
+    # issue 14: every command with --rrd also takes the recording's image level and live viewing
+    for p in sub.choices.values():
+        if any("--rrd" in a.option_strings for a in p._actions):
+            add_recording_args(p)
     return ap
 
 
@@ -161,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
     # imported once the arguments parse: the stages pull in torch, Open3D and rerun (seconds),
     # which ``--help`` and a usage error need not wait for
     from hulltrack.tools import commands
+    from hulltrack.tools.rrd_options import options_from_args, set_options
+
+    set_options(options_from_args(args))  # --rrd-images, --connect/--serve/--spawn
 
     try:
         return int(commands.COMMANDS[args.command](args) or 0)

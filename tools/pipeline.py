@@ -423,7 +423,8 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
                                               "seed": seed})
     if rrd is not None:
         log_track(cap, bank, result, hulls, rrd, compare=_load_compared(compare),
-                  progress=progress)
+                  progress=progress, features=raw,
+                  silhouettes=hull_entry(cap, recon).file("silhouettes"))
     return result
 
 

@@ -9,6 +9,7 @@ paths are those of rrlog's module docstring.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from contextlib import ExitStack
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from hulltrack.motion.procedural import body_skeleton
 from hulltrack.motion.skeleton import forward_kinematics, heading, remove_heading
 from hulltrack.recon.hull import Grid
 from hulltrack.tools import rrlog
@@ -27,8 +29,22 @@ from hulltrack.tools.progress import bar
 from hulltrack.tools.stages import FeatureFrame, HullFrame
 from hulltrack.tracker.metrics import pose_error
 
-__all__ = ["DescribeRecording", "ReconstructRecording", "log_bank", "log_capture", "log_models",
-           "log_track"]
+__all__ = ["DescribeRecording", "ReconstructRecording", "describe_track", "log_bank",
+           "log_capture", "log_models", "log_track", "track_frame_images"]
+
+log = logging.getLogger(__name__)
+
+_HOW_TO_READ = """
+## How to read it
+- **Timelines**: `frame` (the capture's frame index) and `time` (seconds). Scrub the time
+  panel; every view shows that frame.
+- **studio** (3D): the hull's surface voxels coloured by height. The solid hull
+  (`world/hull/solid`) is hidden; tick it in the blueprint panel to see the occupied voxels.
+  Skeletons: green = ground truth, red = estimate; hover a joint for its name.
+- **cameras**: each camera's image with its silhouette (blue), and the 3D skeletons and hull
+  surface drawn through the camera's calibration (its Pinhole), not 2D copies.
+  {images}
+"""
 
 
 class _Recording(Observer):
@@ -71,17 +87,25 @@ class ReconstructRecording(_Recording):
 
     def begin(self) -> None:
         rrlog.log_cameras(self.rec, self.cap.cameras)
+        rrlog.log_annotations(self.rec)
+        rrlog.log_description(self.rec, f"""
+# Reconstruction of `{Path(self.cap.root).name}`
+{self.cap.n_frames} frames, {len(self.cap.camera_names)} cameras. Per frame: the silhouettes
+carved, the visual hull (voxel {1000 * self.grid.voxel:.0f} mm), its voxel counts
+(`metrics/voxels`){" and the true skeleton (mocap)" if self.truth is not None else ""}.
+""" + _HOW_TO_READ.format(images=_images_note()))
 
     def frame(self, item: HullFrame) -> None:
         if item.error is not None:
             return
         i, rec = item.index, self.rec
-        images = item.images if item.images is not None else self.cap.frame(i)
-        masks = item.masks if item.masks is not None else {
-            n: load_silhouette(self.silhouettes, i, n) for n in self.cap.camera_names}
         rrlog.set_frame(rec, i, self.cap.fps)
-        rrlog.log_images(rec, images)
-        rrlog.log_silhouettes(rec, masks)
+        if rrlog.current_options().images_at(i):
+            images = item.images if item.images is not None else self.cap.frame(i)
+            masks = item.masks if item.masks is not None else {
+                n: load_silhouette(self.silhouettes, i, n) for n in self.cap.camera_names}
+            rrlog.log_images(rec, images)
+            rrlog.log_silhouettes(rec, masks)
         rrlog.log_hull(rec, self.grid.points(item.body), self.grid.points(item.surface),
                        self.grid.voxel)
         rrlog.log_scalar(rec, "metrics/voxels/body", len(item.body))
@@ -94,9 +118,17 @@ class DescribeRecording(_Recording):
     """Per frame: the volume descriptor as two images (shape contexts are not drawn)."""
 
     def __init__(self, rrd: Path, cap: Capture) -> None:
-        super().__init__(rrd, rrlog.default_blueprint(cap.camera_names),
+        super().__init__(rrd, rrlog.default_blueprint([], features=True),
                          f"describe {Path(cap.root).name}")
-        self.fps = cap.fps
+        self.fps, self.name = cap.fps, Path(cap.root).name
+
+    def begin(self) -> None:
+        rrlog.log_description(self.rec, f"""
+# Features of `{self.name}`
+Per frame (timeline `frame`): the volume descriptor (Sec. 5.1) as two 16 x 36 images, height
+bins by azimuth bins: `features/volume/counts` (voxels per bin) and
+`features/volume/distances` (their mean distance from the axis). Shape contexts are not drawn.
+""")
 
     def frame(self, item: FeatureFrame) -> None:
         if item.values is not None:
@@ -109,15 +141,23 @@ def log_capture(cap: Capture, rrd: Path, progress: bool = True) -> None:
     names = cap.camera_names
     motion = cap.motion()
     positions = motion.positions() if motion is not None else None
+    opts = rrlog.current_options()
     with rrlog.recording(rrd, rrlog.default_blueprint(names),
                          name=f"capture {Path(cap.root).name}") as rec:
         rrlog.log_cameras(rec, cap.cameras)
+        rrlog.log_annotations(rec)
+        rrlog.log_description(rec, f"""
+# Capture `{Path(cap.root).name}`
+{cap.n_frames} frames at {cap.fps:g} fps, {len(names)} cameras: the images as stored, the exact
+silhouettes (synthetic captures only){" and the mocap skeleton" if positions is not None else ""}.
+""" + _HOW_TO_READ.format(images=_images_note()))
         b = bar("log", cap.n_frames, enabled=progress)
-        for i, images in cap.frames():
+        for i in range(cap.n_frames):
             rrlog.set_frame(rec, i, cap.fps)
-            rrlog.log_images(rec, images)
-            truth = {n: cap.true_silhouette(i, n) for n in names}
-            rrlog.log_silhouettes(rec, {n: m for n, m in truth.items() if m is not None})
+            if opts.images_at(i):
+                rrlog.log_images(rec, cap.frame(i))
+                truth = {n: cap.true_silhouette(i, n) for n in names}
+                rrlog.log_silhouettes(rec, {n: m for n, m in truth.items() if m is not None})
             if positions is not None:
                 rrlog.log_skeleton(rec, "truth", positions[i])
             b.update()
@@ -146,38 +186,109 @@ def log_bank(bank, rrd: Path, interpolated: Sequence[tuple] = ()) -> None:
                 rrlog.log_points(rec, f"paths/{source}-{target}/{i}-{j}", pts)
 
 
+def _images_note() -> str:
+    every = rrlog.current_options().images_every
+    if every == 0:
+        return "This recording holds no camera images (`--rrd-images 0`)."
+    if every == 1:
+        return "Every frame carries its camera images."
+    return (f"Camera images and silhouettes are on every {every}th frame (`--rrd-images "
+            f"{every}`; 1 for all); between them a view keeps the last image.")
+
+
+def describe_track(result, models: Sequence[str], has_truth: bool, compare: Sequence[str],
+                   capture: str) -> str:
+    """The markdown of a track recording's ``description``."""
+    errors = ("- **metrics/error_mm/<method>**: per-frame RMS joint error (mm, root-relative) "
+              f"of {', '.join([result.method, *compare])} against the mocap.\n"
+              if has_truth else
+              "- No ground truth: the capture has no mocap, so no error is shown; the "
+              "estimate stands at the hull's centre.\n")
+    return f"""
+# Track {result.method} of `{capture}`
+{result.n_frames} frames, models {', '.join(f"`{m}`" for m in models)}. Per frame:
+- **feature**: the 16 x 36 volume descriptor images the filter compared (Eq. 1).
+- **latent spaces**: each model's training latents (first 3 dimensions, path samples in
+  magenta) and its particles; the selected model's particles are larger, the most likely red.
+- **selected action**: the model holding most particles (`selection/action`), above the true
+  action when the capture has labels (`selection/truth`); `selection/log` says it per frame.
+{errors}""" + _HOW_TO_READ.format(images=_images_note())
+
+
+def _estimate_world(result, truth, hulls: HullSet) -> np.ndarray:
+    """(T, 17, 3) the estimate where the reader compares it: at the truth's root and heading
+    (the error is root-relative and heading-free); without truth on a generic skeleton at the
+    hull's centre (its mean voxel), facing as the model's training clips."""
+    if truth is not None:
+        return forward_kinematics(truth.skeleton,
+                                  remove_heading(result.poses, yaw=-heading(truth.poses)),
+                                  truth.root)
+    centres = np.array([pts.mean(axis=0) if len(pts) else np.zeros(3)
+                        for pts in (hulls.body_points(i) for i in range(result.n_frames))])
+    return forward_kinematics(body_skeleton(), result.poses, centres)
+
+
+def track_frame_images(cap: Capture, i: int, silhouettes: Path | None) -> tuple[dict, dict]:
+    """The images of frame ``i`` and their silhouettes: the carved ones in ``silhouettes``
+    (the hull's cache entry) when there, else the capture's exact ones, else none."""
+    images = cap.frame(i)
+    masks = {}
+    for n in cap.camera_names:
+        m = None
+        if silhouettes is not None:
+            try:
+                m = load_silhouette(silhouettes, i, n)
+            except (FileNotFoundError, ValueError):
+                m = None
+        if m is None:
+            m = cap.true_silhouette(i, n)
+        if m is not None:
+            masks[n] = m
+    return images, masks
+
+
 def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
-              compare: Sequence = (), progress: bool = True) -> None:
-    """A track in the studio: images, hull, true and estimated skeletons (3D and over the
-    images), particles in every model's latent space with the selected model highlighted,
-    and the per-frame errors of this and the ``compare`` tracks (TrackResults of the same
-    capture)."""
+              compare: Sequence = (), progress: bool = True, *,
+              features: np.ndarray | None = None, silhouettes: Path | None = None) -> None:
+    """A track in the studio, per frame: the images with their silhouettes (every n-th frame,
+    ``rrlog.RecordingOptions``), the hull, the feature the filter compared (``features``,
+    (T, F) as given to ``track``), the true (if any) and estimated skeletons (drawn over the
+    images through the pinholes), the particles in every model's latent space, the selected
+    action, and, when the capture has mocap, the per-frame errors of this and the ``compare``
+    tracks (TrackResults of the same capture). A capture without mocap records all but the
+    errors and the true skeleton."""
     truth = cap.motion()
-    if truth is None:
-        raise ValueError(f"{cap.root}: no mocap ground truth (mocap/motion.npz) to evaluate "
-                         "against")
-    curves = {r.method: pose_error(truth.skeleton, r.poses, truth.poses).per_frame_mm
-              for r in (result, *compare)}
+    curves = ({r.method: pose_error(truth.skeleton, r.poses, truth.poses).per_frame_mm
+               for r in (result, *compare)} if truth is not None else {})
+    labels = cap.labels or (truth.labels if truth is not None else None)
     names = cap.camera_names
-    true_world = truth.positions()
-    # the estimate drawn at the truth's root and heading: the error is root-relative and
-    # heading-free, and this puts the two skeletons where the reader compares them
-    est_world = forward_kinematics(truth.skeleton,
-                                   remove_heading(result.poses, yaw=-heading(truth.poses)),
-                                   truth.root)
+    true_world = truth.positions() if truth is not None else None
+    est_world = _estimate_world(result, truth, hulls)
     models = [m.name for m in bank.models]
-    blueprint = rrlog.default_blueprint(names, models, series=("metrics",))
+    opts = rrlog.current_options()
+    blueprint = rrlog.default_blueprint(names, models, series=("metrics",),
+                                        features=features is not None, selection=True)
     with rrlog.recording(rrd, blueprint, name=f"track {result.method} {Path(cap.root).name}") as rec:
         rrlog.log_cameras(rec, cap.cameras)
+        rrlog.log_annotations(rec)
+        rrlog.log_selection_states(rec, list(dict.fromkeys([*models, *bank.actions])))
+        rrlog.log_description(rec, describe_track(result, models, truth is not None,
+                                                  [r.method for r in compare],
+                                                  Path(cap.root).name))
         log_models(rec, bank)
         b = bar("log", result.n_frames, enabled=progress)
         for i in range(result.n_frames):
             rrlog.set_frame(rec, i, cap.fps)
-            rrlog.log_images(rec, cap.frame(i))
+            if opts.images_at(i):
+                images, masks = track_frame_images(cap, i, silhouettes)
+                rrlog.log_images(rec, images)
+                rrlog.log_silhouettes(rec, masks)
             rrlog.log_hull(rec, hulls.body_points(i), hulls.surface_points(i), hulls.voxel)
-            rrlog.log_skeleton(rec, "truth", true_world[i])
+            if features is not None:
+                rrlog.log_feature(rec, features[i])
+            if true_world is not None:
+                rrlog.log_skeleton(rec, "truth", true_world[i])
             rrlog.log_skeleton(rec, "estimate", est_world[i])
-            rrlog.log_joints_2d(rec, cap.cameras, true_world[i], est_world[i])
             if result.particles is not None:
                 logc = result.particle_logc[i].astype(np.float64)
                 finite = np.isfinite(logc)
@@ -191,6 +302,19 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
                                         selected=(k == int(result.selected[i])))
             for method, curve in curves.items():
                 rrlog.log_scalar(rec, f"metrics/error_mm/{method}", curve[i])
-            rrlog.log_scalar(rec, "metrics/selected_model", int(result.selected[i]))
+            chosen = result.selected_action[i]
+            if i == 0 or chosen != result.selected_action[i - 1]:
+                rrlog.log_state(rec, "selection/action", chosen)
+            if labels is not None and (i == 0 or labels[i] != labels[i - 1]):
+                rrlog.log_state(rec, "selection/truth", labels[i])
+            line = f"frame {i}: {chosen}"
+            if labels is not None:
+                line += f" (true: {labels[i]})"
+            if result.method in curves:
+                line += f", error {curves[result.method][i]:.0f} mm"
+            if result.respread[i]:
+                line += ", particles re-spread"
+            rrlog.log_text(rec, "selection/log", line,
+                           level="WARN" if labels is not None and labels[i] != chosen else "INFO")
             b.update()
         b.close()

@@ -55,6 +55,6 @@ def test_demo_recording_holds_what_the_blueprint_shows(demo):
         assert s[f"/models/{action}/latent"]["LineStrips3D"] == 1
     for method in ("M1", "M2", "M3", "M4", "M5"):
         assert s[f"/metrics/error_mm/{method}"]["Scalars"] == 180
-    assert s["/world/hull"]["Boxes3D"] == 180
+    assert s["/world/hull/solid"]["Boxes3D"] == 180
     assert s["/world/skeleton/estimate"]["Points3D"] == 180
     assert sum(1 for k, v in s.items() if v.get("Pinhole")) == 8

@@ -25,7 +25,8 @@ def tiny_capture(tmp_path_factory):
 def test_capture_recording_has_one_pinhole_per_camera_and_one_image_per_camera_per_frame(
         tiny_capture, tmp_path):
     rrd = tmp_path / "cap.rrd"
-    log_capture(tiny_capture, rrd, progress=False)
+    with rrlog.options(images_every=1):
+        log_capture(tiny_capture, rrd, progress=False)
     summary = rrlog.summarize_rrd(rrd)
     names = tiny_capture.camera_names
     assert len(names) == 8
@@ -67,3 +68,52 @@ def test_height_colors_span_the_ramp():
     assert c.dtype == np.uint8 and c.shape == (3, 3)
     assert (c[0] != c[-1]).all()
     np.testing.assert_array_equal(c[0], [40, 60, 200])
+
+
+def test_images_every_nth_frame_and_none(tiny_capture, tmp_path):
+    for every, expect in ((2, 2), (0, 0)):  # 3 frames: 0 and 2, or none
+        rrd = tmp_path / f"cap{every}.rrd"
+        with rrlog.options(images_every=every):
+            log_capture(tiny_capture, rrd, progress=False)
+        s = rrlog.summarize_rrd(rrd)
+        name = tiny_capture.camera_names[0]
+        assert s.get(f"/world/cameras/{name}/image", {}).get("EncodedImage", 0) == expect
+        assert s["/world/skeleton/truth"]["Points3D"] == tiny_capture.n_frames
+    assert rrlog.current_options() == rrlog.RecordingOptions()  # restored after the block
+
+
+def test_recording_options_from_the_command_line():
+    import argparse
+
+    p = argparse.ArgumentParser()
+    rrlog.add_recording_args(p)
+    assert rrlog.options_from_args(p.parse_args([])) == rrlog.RecordingOptions()
+    o = rrlog.options_from_args(p.parse_args(["--rrd-images", "1", "--connect"]))
+    assert (o.images_every, o.live, o.url) == (1, "connect", rrlog.DEFAULT_GRPC)
+    o = rrlog.options_from_args(p.parse_args(["--connect", "rerun+http://h:1/proxy"]))
+    assert o.url == "rerun+http://h:1/proxy"
+    assert rrlog.options_from_args(p.parse_args(["--spawn"])).live == "spawn"
+    with pytest.raises(SystemExit):
+        p.parse_args(["--serve", "--spawn"])  # one live viewer at a time
+    with pytest.raises(ValueError, match="rrd-images"):
+        rrlog.RecordingOptions(images_every=-1)
+
+
+def test_live_connect_streams_and_still_writes_the_file(tmp_path):
+    import socket
+
+    import rerun as rr
+
+    with socket.socket() as sock:  # a free port for a gRPC server standing in for a viewer
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    viewer = rr.RecordingStream("viewer")
+    url = viewer.serve_grpc(grpc_port=port)
+    rrd = tmp_path / "live.rrd"
+    try:
+        with rrlog.options(live="connect", url=url), rrlog.recording(rrd) as rec:
+            rrlog.set_frame(rec, 0, 30.0)
+            rrlog.log_scalar(rec, "metrics/x", 1.0)
+    finally:
+        viewer.disconnect()
+    assert rrlog.summarize_rrd(rrd)["/metrics/x"]["Scalars"] == 1

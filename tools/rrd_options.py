@@ -1,0 +1,102 @@
+"""What a rerun recording holds besides its results, and where it streams: the options of
+every command with ``--rrd`` (``--rrd-images``, ``--connect`` / ``--serve`` / ``--spawn``).
+
+Kept apart from ``rrlog`` so that the command-line parser can add these flags without
+importing rerun. The command line sets them once (``set_options``); ``options(...)`` changes
+them for a block (tests, the demo).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+from collections.abc import Iterator
+
+__all__ = ["DEFAULT_GRPC", "LIVE_MODES", "RecordingOptions", "add_recording_args",
+           "current_options", "options", "options_from_args", "set_options"]
+
+LIVE_MODES = ("connect", "serve", "spawn")
+DEFAULT_GRPC = "rerun+http://127.0.0.1:9876/proxy"
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordingOptions:
+    """What a recording holds besides its per-frame results, and where it streams.
+
+    images_every : camera images (and their silhouettes) on every n-th frame; 0 for none.
+        Images are nine tenths of a recording's size (README, "Recordings").
+    jpeg_quality : JPEG quality of the camera images
+    live : None (file only), "connect" (to a running viewer at ``url``), "serve" (a gRPC
+        server a viewer connects to) or "spawn" (start a viewer and stream to it)
+    url : the viewer of "connect" (default ``DEFAULT_GRPC``)
+    """
+
+    images_every: int = 5
+    jpeg_quality: int = 75
+    live: str | None = None
+    url: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.images_every < 0:
+            raise ValueError(f"--rrd-images must be >= 0 (0: no images), got {self.images_every}")
+        if self.live is not None and self.live not in LIVE_MODES:
+            raise ValueError(f"live viewing must be one of {LIVE_MODES}, got {self.live!r}")
+
+    def images_at(self, frame: int) -> bool:
+        """Whether ``frame`` carries the camera images."""
+        return self.images_every > 0 and int(frame) % self.images_every == 0
+
+
+_OPTIONS = RecordingOptions()
+
+
+def current_options() -> RecordingOptions:
+    """The options recordings are made with now."""
+    return _OPTIONS
+
+
+def set_options(opts: RecordingOptions) -> None:
+    """Make ``opts`` the options of every recording from now on (the command line's)."""
+    global _OPTIONS
+    _OPTIONS = opts
+
+
+@contextlib.contextmanager
+def options(**changes) -> Iterator[RecordingOptions]:
+    """The recording options with ``changes`` inside the block, restored after it."""
+    before = current_options()
+    set_options(dataclasses.replace(before, **changes))
+    try:
+        yield current_options()
+    finally:
+        set_options(before)
+
+
+def add_recording_args(parser: argparse.ArgumentParser) -> None:
+    """The options of every command with ``--rrd``: image level and live viewing (the flags
+    of rerun's ``script_add_args``, without its default of spawning a viewer, and streaming
+    besides the file rather than instead of it)."""
+    parser.add_argument("--rrd-images", type=int, default=RecordingOptions.images_every,
+                        metavar="N",
+                        help="with --rrd: camera images and silhouettes on every N-th frame "
+                             "(1: all, 0: none); images are most of a recording's size")
+    live = parser.add_mutually_exclusive_group()
+    live.add_argument("--connect", nargs="?", const=DEFAULT_GRPC, default=None, metavar="URL",
+                      help="with --rrd: also stream the recording to a running rerun viewer "
+                           f"(default {DEFAULT_GRPC})")
+    live.add_argument("--serve", action="store_true",
+                      help="with --rrd: also serve the recording over gRPC; watch it with "
+                           f"`rerun {DEFAULT_GRPC}`")
+    live.add_argument("--spawn", action="store_true",
+                      help="with --rrd: start a rerun viewer and stream the recording to it")
+
+
+def options_from_args(args: argparse.Namespace) -> RecordingOptions:
+    """The ``RecordingOptions`` of parsed ``add_recording_args`` flags."""
+    live = ("connect" if getattr(args, "connect", None) else
+            "serve" if getattr(args, "serve", False) else
+            "spawn" if getattr(args, "spawn", False) else None)
+    return RecordingOptions(images_every=int(getattr(args, "rrd_images",
+                                                     RecordingOptions.images_every)),
+                            live=live, url=getattr(args, "connect", None))
