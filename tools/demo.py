@@ -2,24 +2,32 @@
 
 Training subject: walk and jog. Test subject (other body proportions): walk -> jog -> walk.
 Synthesize, reconstruct, describe, train the three kinds of bank, track with M1-M5, print the
-RMS table and write one rerun recording of the test sequence.
+RMS table, write one rerun recording of the test sequence and two pictures: ``demo.png`` (every
+method's per-frame error, the transitions shaded, and the actions each selected) and
+``still.png`` (a frame of M5's track: hull and skeletons over a camera image).
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
 import numpy as np
 
-from hulltrack.motion.procedural import procedural_sequence
+from hulltrack.motion.procedural import procedural_sequence, transition_intervals
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND
 from hulltrack.recon.camera import ring_rig
+from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import write_json
-from hulltrack.tools.pipeline import evaluate, respread_message, track, train
+from hulltrack.tools.pictures import label_runs, plot_errors_and_selection, still_frame_of_track
+from hulltrack.tools.pipeline import evaluate, reconstruct, respread_message, track, train
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.studio.synth import synthesize_capture
 from hulltrack.tools.subjects import body_params
+
+log = logging.getLogger(__name__)
+TRANSITION_FRAMES = 15  # procedural_sequence's default: the crossfades shaded in demo.png
 
 
 def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
@@ -53,7 +61,7 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
         train(actions, bank_dir, kind=kind, feature="volume", recon=recon, iters=iters, seed=seed,
               progress=progress)
         banks[kind] = bank_dir
-    results = {}
+    results, tracks = {}, {}
     test = caps["test_walk_jog_walk"]
     for method, kind in METHOD_BANK_KIND.items():
         result = track(test, banks[kind], method=method, particles=particles, seed=seed,
@@ -65,6 +73,7 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
         if note:
             print(note)
         results[method] = evaluate(result, test)
+        tracks[method] = result
     table = format_table(results)
     print()
     print(table)
@@ -73,6 +82,9 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
                                                  "selection_accuracy_away")}
                            for m, r in results.items()}}
     write_json(out / "results.json", summary)
+    pictures = write_pictures(out, Capture.open(test), tracks, results, recon,
+                              frame=test_frames + test_frames // 2)
+    log.info("wrote the pictures %s", ", ".join(str(p) for p in pictures))
     print(f"\nwrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
     if rrd is not None:
         print(f"wrote the recording {rrd}: open it with `rerun {rrd}` (or .venv/bin/rerun {rrd})")
@@ -92,3 +104,24 @@ def format_table(results: dict[str, dict]) -> str:
         lines.append(f"| {m} | {r['rms_mm']:.1f} | {pct(r.get('selection_accuracy'))} / "
                      f"{pct(r.get('selection_accuracy_away'))} |")
     return "\n".join(lines)
+
+
+def write_pictures(out: Path, cap: Capture, tracks: dict, results: dict,
+                   recon: ReconSettings, frame: int, camera: str | None = None) -> list[Path]:
+    """``out/demo.png``: every method's per-frame error with the transitions shaded (the
+    experiment's Figure 14) and the action each selected per frame; ``out/still.png``: M5's
+    track at ``frame`` over ``camera``'s image (default: the second camera, a side view of the
+    treadmill subject). Returns both paths."""
+    labels = list(cap.labels)
+    curves = {m: np.asarray(r["per_frame_mm"]) for m, r in results.items()}
+    figure = plot_errors_and_selection(
+        curves, labels, {m: t.selected_action for m, t in tracks.items()},
+        transition_intervals(labels, TRANSITION_FRAMES), Path(out) / "demo.png",
+        title=f"demo: test subject, {' -> '.join(a for _, _, a in label_runs(labels))}: "
+              "per-frame RMS joint error")
+    hulls = reconstruct(cap, recon, progress=False)  # the cached hulls the tracks used
+    camera = camera or cap.camera_names[min(1, len(cap.camera_names) - 1)]
+    still = still_frame_of_track(cap, hulls, tracks["M5"], min(frame, cap.n_frames - 1), camera,
+                                 Path(out) / "still.png")
+    return [figure, still]
+

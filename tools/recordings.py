@@ -29,7 +29,8 @@ from hulltrack.tools.progress import bar
 from hulltrack.tools.stages import FeatureFrame, HullFrame
 from hulltrack.tracker.metrics import pose_error
 
-__all__ = ["DescribeRecording", "ReconstructRecording", "describe_track", "log_bank",
+__all__ = ["DescribeRecording", "ReconstructRecording", "describe_track", "estimate_world",
+           "log_bank",
            "log_capture", "log_models", "log_track", "track_frame_images"]
 
 log = logging.getLogger(__name__)
@@ -107,7 +108,7 @@ carved, the visual hull (voxel {1000 * self.grid.voxel:.0f} mm), its voxel count
             rrlog.log_images(rec, images)
             rrlog.log_silhouettes(rec, masks)
         rrlog.log_hull(rec, self.grid.points(item.body), self.grid.points(item.surface),
-                       self.grid.voxel)
+                       self.grid.voxel, solid=rrlog.current_options().images_at(i))
         rrlog.log_scalar(rec, "metrics/voxels/body", len(item.body))
         rrlog.log_scalar(rec, "metrics/voxels/surface", len(item.surface))
         if self.truth is not None:
@@ -192,8 +193,8 @@ def _images_note() -> str:
         return "This recording holds no camera images (`--rrd-images 0`)."
     if every == 1:
         return "Every frame carries its camera images."
-    return (f"Camera images and silhouettes are on every {every}th frame (`--rrd-images "
-            f"{every}`; 1 for all); between them a view keeps the last image.")
+    return (f"Camera images, silhouettes and the solid hull are on every {every}th frame "
+            f"(`--rrd-images {every}`; 1 for all); between them a view keeps the last ones.")
 
 
 def describe_track(result, models: Sequence[str], has_truth: bool, compare: Sequence[str],
@@ -215,7 +216,7 @@ def describe_track(result, models: Sequence[str], has_truth: bool, compare: Sequ
 {errors}""" + _HOW_TO_READ.format(images=_images_note())
 
 
-def _estimate_world(result, truth, hulls: HullSet) -> np.ndarray:
+def estimate_world(result, truth, hulls: HullSet) -> np.ndarray:
     """(T, 17, 3) the estimate where the reader compares it: at the truth's root and heading
     (the error is root-relative and heading-free); without truth on a generic skeleton at the
     hull's centre (its mean voxel), facing as the model's training clips."""
@@ -263,7 +264,7 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
     labels = cap.labels or (truth.labels if truth is not None else None)
     names = cap.camera_names
     true_world = truth.positions() if truth is not None else None
-    est_world = _estimate_world(result, truth, hulls)
+    est_world = estimate_world(result, truth, hulls)
     models = [m.name for m in bank.models]
     opts = rrlog.current_options()
     blueprint = rrlog.default_blueprint(names, models, series=("metrics",),
@@ -283,7 +284,8 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
                 images, masks = track_frame_images(cap, i, silhouettes)
                 rrlog.log_images(rec, images)
                 rrlog.log_silhouettes(rec, masks)
-            rrlog.log_hull(rec, hulls.body_points(i), hulls.surface_points(i), hulls.voxel)
+            rrlog.log_hull(rec, hulls.body_points(i), hulls.surface_points(i), hulls.voxel,
+                           solid=opts.images_at(i))
             if features is not None:
                 rrlog.log_feature(rec, features[i])
             if true_world is not None:

@@ -24,15 +24,16 @@ DEFAULT_GRPC = "rerun+http://127.0.0.1:9876/proxy"
 class RecordingOptions:
     """What a recording holds besides its per-frame results, and where it streams.
 
-    images_every : camera images (and their silhouettes) on every n-th frame; 0 for none.
-        Images are nine tenths of a recording's size (README, "Recordings").
+    images_every : the camera images, their silhouettes and the solid hull on every n-th
+        frame (0: never); the rest of a recording is a third of its size with all of them
+        (README, "Recordings").
     jpeg_quality : JPEG quality of the camera images
     live : None (file only), "connect" (to a running viewer at ``url``), "serve" (a gRPC
         server a viewer connects to) or "spawn" (start a viewer and stream to it)
     url : the viewer of "connect" (default ``DEFAULT_GRPC``)
     """
 
-    images_every: int = 5
+    images_every: int = 10
     jpeg_quality: int = 75
     live: str | None = None
     url: str | None = None
@@ -79,8 +80,9 @@ def add_recording_args(parser: argparse.ArgumentParser) -> None:
     besides the file rather than instead of it)."""
     parser.add_argument("--rrd-images", type=int, default=RecordingOptions.images_every,
                         metavar="N",
-                        help="with --rrd: camera images and silhouettes on every N-th frame "
-                             "(1: all, 0: none); images are most of a recording's size")
+                        help="with --rrd: camera images, silhouettes and the solid hull on "
+                             "every N-th frame (1: all, 0: none); they are most of a "
+                             "recording's size")
     live = parser.add_mutually_exclusive_group()
     live.add_argument("--connect", nargs="?", const=DEFAULT_GRPC, default=None, metavar="URL",
                       help="with --rrd: also stream the recording to a running rerun viewer "

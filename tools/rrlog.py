@@ -7,7 +7,8 @@ One recording per command run (DESIGN.md). Entity paths::
     world/cameras/<cam>/image        RGB frame (JPEG; every n-th frame, ``RecordingOptions``)
     world/cameras/<cam>/silhouette   segmentation image (class 1 = subject)
     world/hull/surface               surface voxels, coloured by height (shown)
-    world/hull/solid                 occupied voxels as boxes (hidden by the blueprint)
+    world/hull/solid                 occupied voxels as boxes (hidden by the blueprint; on
+                                     the image frames only)
     world/skeleton                   static AnnotationContext: joint names and bones
     world/skeleton/truth|estimate    Points3D with keypoint ids and a class id
     features/volume/{counts,distances}   the 16x36 descriptor images the filter compared
@@ -200,16 +201,18 @@ def height_colors(z: np.ndarray) -> np.ndarray:
 
 
 def log_hull(rec: rr.RecordingStream | None, body_points: np.ndarray,
-             surface_points: np.ndarray, voxel: float) -> None:
+             surface_points: np.ndarray, voxel: float, solid: bool = True) -> None:
     """The hull's surface voxels coloured by height (``world/hull/surface``, shown) and all
     its voxels as boxes of the voxel size (``world/hull/solid``, hidden by the blueprint:
-    they would cover the surface)."""
+    they would cover the surface). ``solid``: log the boxes at this frame (the recordings
+    do on their image frames only: the boxes are two thirds of a recording without images)."""
     if rec is None:
         return
-    half = np.full(3, voxel / 2, dtype=np.float32)
-    rec.log("world/hull/solid", rr.Boxes3D(centers=np.asarray(body_points, np.float32),
-                                           half_sizes=half, colors=(180, 180, 190),
-                                           fill_mode="solid"))
+    if solid:
+        half = np.full(3, voxel / 2, dtype=np.float32)
+        rec.log("world/hull/solid", rr.Boxes3D(centers=np.asarray(body_points, np.float32),
+                                               half_sizes=half, colors=(180, 180, 190),
+                                               fill_mode="solid"))
     sp = np.asarray(surface_points, np.float32)
     rec.log("world/hull/surface", rr.Points3D(sp, radii=voxel / 2,
                                               colors=height_colors(sp[:, 2]) if len(sp) else None))

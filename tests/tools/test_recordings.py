@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -78,7 +79,7 @@ def test_track_recording_holds_every_per_frame_entity(studio, tmp_path):
         assert s[f"/world/cameras/{n}/silhouette"]["SegmentationImage"] == T // 4
         assert s[f"/world/cameras/{n}"]["Pinhole"] == 1
     assert s["/world/hull/surface"]["Points3D"] == T
-    assert s["/world/hull/solid"]["Boxes3D"] == T
+    assert s["/world/hull/solid"]["Boxes3D"] == T // 4  # with the images
     assert s["/features/volume/counts"]["Tensor"] == T
     assert s["/features/volume/distances"]["Tensor"] == T
     for m in MODELS:
@@ -147,3 +148,13 @@ def test_a_capture_without_mocap_records_without_errors(studio, tmp_path):
     assert "/world/skeleton/truth" not in s
     assert s["/world/skeleton/estimate"]["Points3D"] == T
     assert s["/selection/action"]["StateChange"] == 2
+
+
+def test_still_frame_of_a_track_is_the_camera_image_with_hull_and_skeletons(studio, tmp_path):
+    from hulltrack.tools.pictures import still_frame_of_track
+
+    _, cap, hulls, _, result, _ = studio
+    name = cap.camera_names[1]
+    out = still_frame_of_track(cap, hulls, result, 20, name, tmp_path / "still.png")
+    img = cv2.imread(str(out))
+    assert img.shape == cap.image(20, name).shape

@@ -10,7 +10,7 @@ import numpy as np
 
 from hulltrack.tools.io.atomic import atomic_path
 
-__all__ = ["Figure14", "plot_budget", "plot_figure14"]
+__all__ = ["Figure14", "draw_figure14", "plot_budget", "plot_figure14"]
 
 # M1/M2 (one model of all actions) dotted, M3/M4 (independent models) dashed, M5 solid
 _STYLES = {"M1": ("tab:gray", ":"), "M2": ("tab:olive", ":"), "M3": ("tab:blue", "--"),
@@ -70,8 +70,18 @@ def plot_figure14(figure: Figure14, path: Path, title: str | None = None) -> Pat
     """Write ``figure`` as a PNG to ``path`` (atomically); ``title``: None for its own."""
     plt = _pyplot()
 
-    per_frame, labels = figure.per_frame_mm, list(figure.labels)
     fig, ax = plt.subplots(figsize=(10, 4.4), dpi=120)
+    draw_figure14(ax, figure, title)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8,
+              ncol=len(figure.per_frame_mm), frameon=False)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def draw_figure14(ax, figure: Figure14, title: str | None = None) -> None:
+    """Figure 14 into the matplotlib axes ``ax`` (no legend): the transitions shaded, one
+    curve per method with its RMS in the label, the true actions named above the curves."""
+    per_frame, labels = figure.per_frame_mm, list(figure.labels)
     for a, b in figure.transitions:
         ax.axvspan(a - 0.5, b - 0.5, color="0.85", lw=0, zorder=0)
     for m, curve in per_frame.items():
@@ -90,10 +100,6 @@ def plot_figure14(figure: Figure14, path: Path, title: str | None = None) -> Pat
     ax.set_xlabel("frame (30 fps); grey: transitions")
     ax.set_ylabel("RMS joint error (mm)")
     ax.set_title(figure.title if title is None else title, fontsize=10)
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), fontsize=8, ncol=len(per_frame),
-              frameon=False)
-    fig.tight_layout()
-    return _save(fig, path)
 
 
 # the budget's bars, floor to method: (key in a budget row, legend, colour)
