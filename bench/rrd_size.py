@@ -21,8 +21,8 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hulltrack.tools import rrlog  # noqa: E402
-from hulltrack.tools.pipeline import track  # noqa: E402
+from hulltrack.tools import rrlog
+from hulltrack.tools.pipeline import track
 
 
 def _by_entity(rrd: Path) -> dict[str, float]:

@@ -87,6 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="treadmill: horizontal translation and mean heading removed")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rrd", type=Path, help="write a rerun recording of the capture")
+    p.add_argument("--frames-as", choices=("png", "lossless-video", "video"), default="png",
+                   help="store the frames as PNG files, one lossless FFV1 video per camera, or "
+                        "one lossy MPEG-4 video per camera (README, Storage)")
 
     p = sub.add_parser("reconstruct", help="silhouettes and voxel visual hulls of a capture")
     p.add_argument("capture", type=Path)

@@ -22,7 +22,7 @@ from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.recordings import log_capture
-from hulltrack.tools.studio.synth import synthesize_capture
+from hulltrack.tools.studio.synth import FRAME_STORAGE, synthesize_capture
 from hulltrack.tools.subjects import body_params
 
 __all__ = ["COMMANDS"]
@@ -67,7 +67,8 @@ def cmd_synth(args: argparse.Namespace) -> int:
     motion = _motion_from_args(args)
     cameras = ring_rig(n=args.cameras, size=args.size)
     out = synthesize_capture(motion, args.out, cameras=cameras, size=args.size, fps=args.fps,
-                             seed=args.seed, placement=args.placement)
+                             seed=args.seed, placement=args.placement,
+                             video=FRAME_STORAGE[args.frames_as])
     if args.rrd is not None:
         log_capture(Capture.open(out), args.rrd)
         print(f"wrote {args.rrd}")

@@ -22,6 +22,11 @@ from hulltrack.tools.studio.body import BodyModel, BodyShape
 from hulltrack.tools.studio.render import StudioConfig, StudioRenderer
 
 PLACEMENTS = ("treadmill", "world")
+# how a capture's frames are stored (``synth --frames-as``): the CaptureWriter ``video`` suffix.
+# png: lossless, one file per frame; lossless-video: one FFV1 .avi per camera (lossless,
+# about as large as PNG); video: one MPEG-4 (mp4v) .mp4 per camera (lossy, about 1/30 the size;
+# README "Storage" has what it does to the silhouettes and the track: bench/storage.py)
+FRAME_STORAGE = {"png": None, "lossless-video": ".avi", "video": ".mp4"}
 
 
 def mean_heading(poses: np.ndarray) -> float:
