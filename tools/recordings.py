@@ -180,6 +180,14 @@ def log_bank(bank, rrd: Path, interpolated: Sequence[tuple] = ()) -> None:
     under ``paths/<source>-<target>/<i>-<j>``), from (source, target, i, j, surfaces)."""
     names = [m.name for m in bank.models]
     with rrlog.recording(rrd, rrlog.default_blueprint([], names), name="bank") as rec:
+        rrlog.log_description(rec, f"""
+# Model bank ({bank.kind}, {bank.feature_type})
+Models {', '.join(f"`{n}`" for n in names)}. Static: each model's latent space
+(`models/<name>/latent`, first 3 dimensions; the training frames as a trajectory, point size the
+observation variance) and its synthesized path samples (`models/<name>/paths`, magenta).
+Timeline `path_frame`: the interpolated surface voxels of every synthesized path frame
+(`paths/<source>-<target>/<i>-<j>`).
+""")
         log_models(rec, bank)
         for source, target, i, j, surfaces in interpolated:
             for row, pts in enumerate(surfaces):

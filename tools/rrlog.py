@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import sys
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
@@ -74,7 +75,9 @@ def _live_sink(opts: RecordingOptions):
     if opts.live == "serve":
         log.info("serving the recording live: watch it with `rerun %s`", DEFAULT_GRPC)
         return rr.GrpcServerSink()
-    rr.spawn(connect=False)
+    # the viewer of this environment, found without the venv on PATH
+    beside = Path(sys.executable).with_name("rerun")
+    rr.spawn(connect=False, executable_path=str(beside) if beside.exists() else None)
     return rr.GrpcSink(DEFAULT_GRPC)
 
 

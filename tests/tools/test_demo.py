@@ -55,6 +55,16 @@ def test_demo_recording_holds_what_the_blueprint_shows(demo):
         assert s[f"/models/{action}/latent"]["LineStrips3D"] == 1
     for method in ("M1", "M2", "M3", "M4", "M5"):
         assert s[f"/metrics/error_mm/{method}"]["Scalars"] == 180
-    assert s["/world/hull/solid"]["Boxes3D"] == 180
+    every = rrlog.RecordingOptions().images_every  # the solid hull with the images
+    assert s["/world/hull/solid"]["Boxes3D"] == len(range(0, 180, every))
+    assert s["/world/hull/surface"]["Points3D"] == 180
+    assert s["/features/volume/counts"]["Tensor"] == 180
+    assert s["/selection/log"]["TextLog"] == 180
     assert s["/world/skeleton/estimate"]["Points3D"] == 180
     assert sum(1 for k, v in s.items() if v.get("Pinhole")) == 8
+
+
+def test_demo_ends_with_its_pictures(demo):
+    out = demo[0]
+    for name in ("demo.png", "still.png"):
+        assert (out / name).stat().st_size > 10_000
