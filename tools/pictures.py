@@ -93,13 +93,15 @@ def plot_still_frame(image: np.ndarray, camera: Camera, surface_points: np.ndarr
         ax.scatter(uv[front, 0], uv[front, 1], s=1.5, c=height_colors(pts[front, 2]) / 255.0,
                    alpha=0.35, lw=0)
     colors = {"truth": TRUTH_COLOR, "estimate": ESTIMATE_COLOR}
-    for which, joints in skeletons.items():
+    for k, (which, joints) in enumerate(skeletons.items()):
         uv, depth = camera.project(np.asarray(joints, float))
         c = np.array(colors.get(which, (255, 255, 255))) / 255.0
+        lw = 3.2 if which == "truth" else 1.4  # the truth wider, beneath: both stay visible
         for p, q in BONES:
             if depth[p] > 0 and depth[q] > 0:
-                ax.plot(uv[[p, q], 0], uv[[p, q], 1], "-", color=c, lw=1.6)
-        ax.plot(uv[depth > 0, 0], uv[depth > 0, 1], "o", color=c, ms=2.5, label=which)
+                ax.plot(uv[[p, q], 0], uv[[p, q], 1], "-", color=c, lw=lw, zorder=2 + k)
+        ax.plot(uv[depth > 0, 0], uv[depth > 0, 1], "o", color=c, ms=lw + 1, label=which,
+                zorder=2 + k)
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_axis_off()
