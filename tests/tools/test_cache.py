@@ -119,21 +119,23 @@ def test_a_recording_neither_disables_the_cache_nor_changes_the_result(capture, 
     out = _hulls_file(cap)
     stamp = out.stat().st_mtime_ns
     rrd = tmp_path / "cached.rrd"
-    cached = reconstruct(cap, COARSE, rrd=rrd, progress=False)
+    with rrlog.options(images_every=1):  # every frame's images, silhouettes and solid hull
+        cached = reconstruct(cap, COARSE, rrd=rrd, progress=False)
     assert out.stat().st_mtime_ns == stamp  # not recomputed
     assert _same(cached, plain)
     # the cached result is recorded from its per-frame results (images and silhouettes read back)
     replayed = rrlog.summarize_rrd(rrd)
-    assert replayed["/world/hull"]["Boxes3D"] == N_FRAMES
+    assert replayed["/world/hull/solid"]["Boxes3D"] == N_FRAMES
     assert replayed["/metrics/voxels/body"]["Scalars"] == N_FRAMES
     name = cap.camera_names[0]
     assert replayed[f"/world/cameras/{name}/silhouette"]["SegmentationImage"] == N_FRAMES
     # computing while recording gives the same hulls and the same recording
     rrd2 = tmp_path / "computed.rrd"
-    computed = reconstruct(cap, COARSE, rrd=rrd2, progress=False, force=True)
+    with rrlog.options(images_every=1):
+        computed = reconstruct(cap, COARSE, rrd=rrd2, progress=False, force=True)
     assert _same(computed, plain)
     live = rrlog.summarize_rrd(rrd2)
-    for entity in ("/world/hull", "/world/hull/surface", "/metrics/voxels/surface",
+    for entity in ("/world/hull/solid", "/world/hull/surface", "/metrics/voxels/surface",
                    f"/world/cameras/{name}/image", "/world/skeleton/truth"):
         assert live[entity] == replayed[entity]
 
