@@ -12,12 +12,14 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
 from hulltrack.motion.procedural import procedural_sequence, transition_intervals
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND
 from hulltrack.recon.camera import ring_rig
+from hulltrack.tools import logs
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.jsonio import write_json
 from hulltrack.tools.pictures import label_runs, plot_errors_and_selection, still_frame_of_track
@@ -30,13 +32,18 @@ log = logging.getLogger(__name__)
 TRANSITION_FRAMES = 15  # procedural_sequence's default: the crossfades shaded in demo.png
 
 
-def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
+def run_demo(out: Path = Path("demo_out"), rrd: Path | None | Literal["in out"] = "in out",
              size: tuple[int, int] = (512, 384), particles: int = 500, seed: int = 0,
              train_frames: int = 90, test_frames: int = 60, iters: int | None = None,
              progress: bool = True) -> dict:
-    """Run the demo; returns the results dict (also written to ``out/results.json``)."""
+    """Run the demo; returns the results dict (also written to ``out/results.json``).
+
+    ``rrd``: the rerun recording of M5's track; by default ``out/demo.rrd`` (as ``hulltrack
+    demo``), None for none.
+    """
     t0 = time.perf_counter()
     out = Path(out)
+    rrd = out / "demo.rrd" if rrd == "in out" else rrd
     out.mkdir(parents=True, exist_ok=True)
     cameras = ring_rig(8, size=size)
     recon = ReconSettings()
@@ -71,12 +78,11 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
                                 if m != method])
         note = respread_message(result)
         if note:
-            print(note)
+            log.info(note)
         results[method] = evaluate(result, test)
         tracks[method] = result
     table = format_table(results)
-    print()
-    print(table)
+    logs.result(table)
     summary = {"seconds": time.perf_counter() - t0, "size": list(size), "particles": particles,
                "methods": {m: {k: r[k] for k in ("rms_mm", "selection_accuracy",
                                                  "selection_accuracy_away")}
@@ -85,10 +91,10 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None = Path("demo.rrd"),
     pictures = write_pictures(out, Capture.open(test), tracks, results, recon,
                               frame=test_frames + test_frames // 2)
     log.info("wrote the pictures %s", ", ".join(str(p) for p in pictures))
-    print(f"\nwrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
+    log.info(f"wrote captures, banks and tracks under {out}/, the results in {out / 'results.json'}")
     if rrd is not None:
-        print(f"wrote the recording {rrd}: open it with `rerun {rrd}` (or .venv/bin/rerun {rrd})")
-    print(f"demo took {summary['seconds']:.0f} s")
+        log.info(f"wrote the recording {rrd}: open it with `rerun {rrd}` (or .venv/bin/rerun {rrd})")
+    log.info(f"demo took {summary['seconds']:.0f} s")
     return summary
 
 

@@ -212,7 +212,8 @@ def describe_track(result, models: Sequence[str], has_truth: bool, compare: Sequ
               f"of {', '.join([result.method, *compare])} against the mocap.\n"
               if has_truth else
               "- No ground truth: the capture has no mocap, so no error is shown; the "
-              "estimate stands at the hull's centre.\n")
+              "estimate stands where the track's world motion puts it (root from the hulls, "
+              "the tracked heading).\n")
     return f"""
 # Track {result.method} of `{capture}`
 {result.n_frames} frames, models {', '.join(f"`{m}`" for m in models)}. Per frame:
@@ -224,14 +225,18 @@ def describe_track(result, models: Sequence[str], has_truth: bool, compare: Sequ
 {errors}""" + _HOW_TO_READ.format(images=_images_note())
 
 
-def estimate_world(result, truth, hulls: HullSet) -> np.ndarray:
+def estimate_world(result, truth, hulls: HullSet, world=None) -> np.ndarray:
     """(T, 17, 3) the estimate where the reader compares it: at the truth's root and heading
-    (the error is root-relative and heading-free); without truth on a generic skeleton at the
-    hull's centre (its mean voxel), facing as the model's training clips."""
+    (the error is root-relative and heading-free); without truth where ``world`` (the track's
+    ``WorldTrack``: root from the hulls, tracked heading, the subject's skeleton) puts it;
+    with neither on a generic skeleton at the hull's centre (its mean voxel), facing as the
+    model's training clips."""
     if truth is not None:
         return forward_kinematics(truth.skeleton,
                                   remove_heading(result.poses, yaw=-heading(truth.poses)),
                                   truth.root)
+    if world is not None:
+        return world.positions(result.poses)
     centres = np.array([pts.mean(axis=0) if len(pts) else np.zeros(3)
                         for pts in (hulls.body_points(i) for i in range(result.n_frames))])
     return forward_kinematics(body_skeleton(), result.poses, centres)
@@ -257,7 +262,7 @@ def track_frame_images(cap: Capture, i: int, silhouettes: Path | None) -> tuple[
 
 
 def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
-              compare: Sequence = (), progress: bool = True, *,
+              compare: Sequence = (), progress: bool = True, world=None, *,
               features: np.ndarray | None = None, silhouettes: Path | None = None) -> None:
     """A track in the studio, per frame: the images with their silhouettes (every n-th frame,
     ``rrlog.RecordingOptions``), the hull, the feature the filter compared (``features``,
@@ -265,14 +270,15 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
     images through the pinholes), the particles in every model's latent space, the selected
     action, and, when the capture has mocap, the per-frame errors of this and the ``compare``
     tracks (TrackResults of the same capture). A capture without mocap records all but the
-    errors and the true skeleton."""
+    errors and the true skeleton; its estimate is drawn where ``world`` (the track's
+    ``WorldTrack``) puts it (``estimate_world``)."""
     truth = cap.motion()
     curves = ({r.method: pose_error(truth.skeleton, r.poses, truth.poses).per_frame_mm
                for r in (result, *compare)} if truth is not None else {})
     labels = cap.labels or (truth.labels if truth is not None else None)
     names = cap.camera_names
     true_world = truth.positions() if truth is not None else None
-    est_world = estimate_world(result, truth, hulls)
+    est_world = estimate_world(result, truth, hulls, world)
     models = [m.name for m in bank.models]
     opts = rrlog.current_options()
     blueprint = rrlog.default_blueprint(names, models, series=("metrics",),

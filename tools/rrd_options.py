@@ -1,8 +1,8 @@
 """What a rerun recording holds besides its results, and where it streams: the options of
 every command with ``--rrd`` (``--rrd-images``, ``--connect`` / ``--serve`` / ``--spawn``).
 
-Kept apart from ``rrlog`` so that the command-line parser can add these flags without
-importing rerun. The command line sets them once (``set_options``); ``options(...)`` changes
+Kept apart from ``rrlog`` so that the command-line parser (``tools/cli.py``
+``_recording_args``, which defines the flags) need not import rerun. The command line sets them once (``set_options``); ``options(...)`` changes
 them for a block (tests, the demo).
 """
 
@@ -13,8 +13,8 @@ import contextlib
 import dataclasses
 from collections.abc import Iterator
 
-__all__ = ["DEFAULT_GRPC", "LIVE_MODES", "RecordingOptions", "add_recording_args",
-           "current_options", "options", "options_from_args", "set_options"]
+__all__ = ["DEFAULT_GRPC", "LIVE_MODES", "RecordingOptions", "current_options", "options",
+           "options_from_args", "set_options"]
 
 LIVE_MODES = ("connect", "serve", "spawn")
 DEFAULT_GRPC = "rerun+http://127.0.0.1:9876/proxy"
@@ -74,28 +74,8 @@ def options(**changes) -> Iterator[RecordingOptions]:
         set_options(before)
 
 
-def add_recording_args(parser: argparse.ArgumentParser) -> None:
-    """The options of every command with ``--rrd``: image level and live viewing (the flags
-    of rerun's ``script_add_args``, without its default of spawning a viewer, and streaming
-    besides the file rather than instead of it)."""
-    parser.add_argument("--rrd-images", type=int, default=RecordingOptions.images_every,
-                        metavar="N",
-                        help="with --rrd: camera images, silhouettes and the solid hull on "
-                             "every N-th frame (1: all, 0: none); they are most of a "
-                             "recording's size")
-    live = parser.add_mutually_exclusive_group()
-    live.add_argument("--connect", nargs="?", const=DEFAULT_GRPC, default=None, metavar="URL",
-                      help="with --rrd: also stream the recording to a running rerun viewer "
-                           f"(default {DEFAULT_GRPC})")
-    live.add_argument("--serve", action="store_true",
-                      help="with --rrd: also serve the recording over gRPC; watch it with "
-                           f"`rerun {DEFAULT_GRPC}`")
-    live.add_argument("--spawn", action="store_true",
-                      help="with --rrd: start a rerun viewer and stream the recording to it")
-
-
 def options_from_args(args: argparse.Namespace) -> RecordingOptions:
-    """The ``RecordingOptions`` of parsed ``add_recording_args`` flags."""
+    """The ``RecordingOptions`` of the parsed flags of ``tools/cli.py: _recording_args``."""
     live = ("connect" if getattr(args, "connect", None) else
             "serve" if getattr(args, "serve", False) else
             "spawn" if getattr(args, "spawn", False) else None)

@@ -46,7 +46,6 @@ from hulltrack.tools.io.atomic import atomic_path
 from hulltrack.tools.rrd_options import (  # noqa: F401 (re-exported: one import for callers)
     DEFAULT_GRPC,
     RecordingOptions,
-    add_recording_args,
     current_options,
     options,
     options_from_args,

@@ -83,18 +83,23 @@ def test_images_every_nth_frame_and_none(tiny_capture, tmp_path):
 
 
 def test_recording_options_from_the_command_line():
-    import argparse
+    from hulltrack.tools.cli import build_parser
 
-    p = argparse.ArgumentParser()
-    rrlog.add_recording_args(p)
-    assert rrlog.options_from_args(p.parse_args([])) == rrlog.RecordingOptions()
-    o = rrlog.options_from_args(p.parse_args(["--rrd-images", "1", "--connect"]))
+    parser = build_parser()
+
+    def parse(*flags: str):
+        return parser.parse_args(["reconstruct", "cap", *flags])
+
+    assert rrlog.options_from_args(parse()) == rrlog.RecordingOptions()
+    o = rrlog.options_from_args(parse("--rrd-images", "1", "--connect"))
     assert (o.images_every, o.live, o.url) == (1, "connect", rrlog.DEFAULT_GRPC)
-    o = rrlog.options_from_args(p.parse_args(["--connect", "rerun+http://h:1/proxy"]))
+    o = rrlog.options_from_args(parse("--connect", "rerun+http://h:1/proxy"))
     assert o.url == "rerun+http://h:1/proxy"
-    assert rrlog.options_from_args(p.parse_args(["--spawn"])).live == "spawn"
+    assert rrlog.options_from_args(parse("--spawn")).live == "spawn"
     with pytest.raises(SystemExit):
-        p.parse_args(["--serve", "--spawn"])  # one live viewer at a time
+        parse("--serve", "--spawn")  # one live viewer at a time
+    with pytest.raises(SystemExit):
+        parse("--rrd-images", "-1")  # refused by the parser, before any work
     with pytest.raises(ValueError, match="rrd-images"):
         rrlog.RecordingOptions(images_every=-1)
 
