@@ -65,6 +65,7 @@ from hulltrack.tools import logs, progress
 from hulltrack.tools.config_file import command_defaults, load_config
 from hulltrack.tools.io.calibration_formats import FORMATS as CALIBRATION_FORMATS
 from hulltrack.tools.recon_settings import BACKENDS, DEFAULT_RECON
+from hulltrack.tools.rrd_options import DEFAULT_GRPC, RecordingOptions
 from hulltrack.tools.studio_import.frame import UNITS, UPS
 from hulltrack.tools.subjects import SUBJECTS
 
@@ -252,6 +253,26 @@ def _volume_norm(p: argparse.ArgumentParser) -> None:
                         "of the capture's own subject) or metric (the paper's)")
 
 
+def _recording_args(p: argparse.ArgumentParser) -> None:
+    """What a ``--rrd`` recording holds besides its results, and live viewing (issue 14;
+    tools/rrd_options.py): rerun's ``script_add_args`` flags, without its default of
+    spawning a viewer, and streaming besides the file rather than instead of it."""
+    g = p.add_argument_group("recording")
+    g.add_argument("--rrd-images", type=natural, default=RecordingOptions.images_every,
+                   metavar="N",
+                   help="with --rrd: camera images, silhouettes and the solid hull on every "
+                        "N-th frame (1: all, 0: none); they are most of a recording's size")
+    live = g.add_mutually_exclusive_group()
+    live.add_argument("--connect", nargs="?", const=DEFAULT_GRPC, default=None, metavar="URL",
+                      help="with --rrd: also stream the recording to a running rerun viewer "
+                           f"(URL default: {DEFAULT_GRPC})")
+    live.add_argument("--serve", action="store_true",
+                      help="with --rrd: also serve the recording over gRPC; watch it with "
+                           f"`rerun {DEFAULT_GRPC}`")
+    live.add_argument("--spawn", action="store_true",
+                      help="with --rrd: start a rerun viewer and stream the recording to it")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="hulltrack",
@@ -285,6 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=natural, default=0,
                    help="seed of the procedural motion and the sensor noise")
     p.add_argument("--rrd", type=Path, metavar="FILE", help="a rerun recording of the capture")
+    _recording_args(p)
+    p.add_argument("--frames-as", choices=("png", "lossless-video", "video"), default="png",
+                   help="store the frames as PNG files, one lossless FFV1 video per camera, or "
+                        "one lossy MPEG-4 video per camera (README, Storage)")
 
     # issue 12 §1: a studio recording becomes a capture (tools/studio_import/)
     p = _command(sub, "import", "a studio recording (videos, calibration) -> a capture")
@@ -331,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="recompute even when cached")
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="a rerun recording of the images, silhouettes and hulls")
+    _recording_args(p)
 
     p = _command(sub, "describe", "per-frame features of a capture")
     p.add_argument("capture", type=Path, help="the capture directory")
@@ -343,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recompute the features even when cached (not the hulls)")
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="a rerun recording of the volume descriptors")
+    _recording_args(p)
 
     p = _command(sub, "train", "train a model bank from captures of actions")
     p.add_argument("--action", action="append", required=True, metavar="NAME=CAPTURE",
@@ -365,6 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=natural, default=0, help="seed of the GPDM training")
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="a rerun recording of the latent spaces and the interpolated paths")
+    _recording_args(p)
 
     p = _command(sub, "track", "track the pose through a capture with a bank")
     p.add_argument("capture", type=Path, help="the capture directory")
@@ -386,6 +414,7 @@ def build_parser() -> argparse.ArgumentParser:
     _recon_args(p, of_bank=True)
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="a rerun recording of the track (error curves when the capture has mocap)")
+    _recording_args(p)
 
     p = _command(sub, "evaluate", "errors of a track against the capture's mocap")
     p.add_argument("track", type=Path, help="the track file (track --out)")
@@ -450,6 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "results.json, the recording)")
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="the rerun recording of the M5 track (default: DIR/demo.rrd)")
+    _recording_args(p)
     p.add_argument("--size", type=_size, default="512x384", metavar="WxH", help="image size")
     p.add_argument("--particles", type=positive_int, default=500, help="particles of the filter")
     p.add_argument("--seed", type=natural, default=0, help="seed of every stage")
@@ -505,7 +535,9 @@ def main(argv: list[str] | None = None) -> int:
         # imported once the arguments parse: the stages pull in torch, Open3D and rerun
         # (seconds), which ``--help`` and a usage error need not wait for
         from hulltrack.tools import commands
+        from hulltrack.tools.rrd_options import options_from_args, set_options
 
+        set_options(options_from_args(args))  # --rrd-images, --connect/--serve/--spawn
         return commands.COMMANDS[args.command](args)
 
     return guarded(args.command, body, debug=args.debug)

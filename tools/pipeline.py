@@ -593,7 +593,8 @@ def _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress
             "frames_without_evidence": blind.tolist()}, world)
     if rrd is not None:
         log_track(cap, bank, result, hulls, rrd, compare=_load_compared(compare),
-                  progress=progress, world=world)
+                  progress=progress, world=world, features=raw,
+                  silhouettes=hull_entry(cap, recon).file("silhouettes"))
     return result
 
 
