@@ -366,7 +366,10 @@ def test_kill_train_then_rerun_and_two_trains_at_once(tiny, bank, tmp_path):
     assert [p.name for p in tmp_path.rglob("*") if is_temp_name(p.name)] == []
     ref = tmp_path / "ref"
     pipeline.train({"walk": tiny}, ref, recon=COARSE, iters=3, progress=False)
-    assert _bank_state(out) == _bank_state(ref)
+    # the winner's bank is a whole, proper training: the same samples, and GPDM tensors equal
+    # to a last-bit rounding (two processes' BLAS calls under load once differed in one ulp;
+    # one process's stages are compared bit for bit in the determinism test below)
+    _assert_same_bank(_bank_state(out), _bank_state(ref))
 
 
 # --------------------------------------------------------------------------- determinism
@@ -388,6 +391,27 @@ def _bank_state(d: Path) -> dict:
     state = {f.name: f.read_bytes() for f in d.glob("model_*.samples.npz")}
     state |= {f.name: plain(torch.load(f, weights_only=True)) for f in d.glob("model_*.gpdm")}
     return state
+
+
+def _assert_same_bank(a, b, where: str = "bank") -> None:
+    """``_bank_state`` trees equal, tensors to a relative 1e-9 (float64 last bits)."""
+    if isinstance(a, dict):
+        assert isinstance(b, dict) and sorted(a) == sorted(b), where
+        for k in a:
+            _assert_same_bank(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list):
+        assert isinstance(b, list) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same_bank(x, y, f"{where}[{i}]")
+    elif isinstance(a, tuple) and len(a) == 3 and isinstance(a[2], bytes):
+        assert a[:2] == b[:2], where
+        dt = np.dtype(a[0].replace("torch.", ""))
+        x, y = np.frombuffer(a[2], dt), np.frombuffer(b[2], dt)
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=0, err_msg=where)
+    elif isinstance(a, float):
+        assert a == pytest.approx(b, rel=1e-9), where
+    else:
+        assert a == b, where
 
 
 def _arrays(path: Path) -> dict:
