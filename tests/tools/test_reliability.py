@@ -356,12 +356,15 @@ def test_kill_train_then_rerun_and_two_trains_at_once(tiny, bank, tmp_path):
     p.send_signal(signal.SIGKILL)
     p.wait()
     assert not out.exists() or (out / "manifest.json").is_file()  # never a half bank
-    # two at once: one writes the bank, the other is told and leaves it alone
+    # two at once, into a new folder (on an idle machine the killed train may have finished
+    # its bank before the kill): one writes the bank, the other is told and leaves it alone
+    out = tmp_path / "bank2"
+    args[args.index(tmp_path / "bank")] = out
     procs = [_cli([*args, "3"], tmp_path) for _ in range(2)]
     res = [(q.wait(timeout=300), *q.communicate()) for q in procs]
     assert sorted(rc for rc, _, _ in res) == [0, 2], res
     loser = next(err for rc, _, err in res if rc)
-    assert "Traceback" not in loser and re.search(r"bank: (pid \d+ is writing it|a bank is there)",
+    assert "Traceback" not in loser and re.search(r"bank2: (pid \d+ is writing it|a bank is there)",
                                                   loser), loser
     assert [p.name for p in tmp_path.rglob("*") if is_temp_name(p.name)] == []
     ref = tmp_path / "ref"
