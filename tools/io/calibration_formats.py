@@ -39,7 +39,7 @@ from hulltrack.tools.io.calibration import (
     load_calibration,
     opencv_camera,
 )
-from hulltrack.tools.io.jsonio import write_json
+from hulltrack.tools.io.jsonio import read_json, write_json
 
 __all__ = ["FORMATS", "FORMAT_UNITS", "detect_format", "load_anipose", "load_cameras",
            "load_easymocap", "load_opencv_all", "load_panoptic", "save_anipose",
@@ -256,11 +256,9 @@ def load_panoptic(path: str | os.PathLike, units_scale: float = 1.0, image_size:
     file lists every VGA, HD and Kinect sensor), in that order."""
     path = Path(path)
     try:
-        doc = json.loads(path.read_text())
+        doc = read_json(path, "CMU Panoptic calibration")  # the one JSON reader
     except FileNotFoundError:
         raise CalibrationError(f"{path}: no such calibration file") from None
-    except json.JSONDecodeError as exc:
-        raise CalibrationError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
     entries = doc.get("cameras") if isinstance(doc, dict) else None
     if not isinstance(entries, list) or not entries:
         raise CalibrationError(f"{path}: no 'cameras' list")
