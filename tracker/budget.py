@@ -7,6 +7,10 @@ heading-free joint RMS (mm) on the test subject's skeleton, like ``tracker.metri
 - model floor (``model_floor_mm``): the pose a bank can express nearest to the truth, the
   ``pose_mean`` f_O^P of the true action's model at the best latent point, found by a short
   optimization (Adam on the latent, from the training latent whose pose is nearest);
+- feature optimum (``feature_optimum``): per frame, the latent point of any model that
+  Eq. 1 scores highest on the frame's own feature, with no dynamics and no particles: what the
+  features alone can tell. Model floor to feature optimum is the error of the features (a
+  pose they cannot tell from another); feature optimum to oracle is the filter's;
 - oracle selection (``tracker.smc.track(..., oracle=labels)``): the same filter with its
   particles held in the true action's model, which separates choosing the model from
   tracking within it;
@@ -29,8 +33,11 @@ from hulltrack.motion.skeleton import (
     forward_kinematics,
     remove_heading,
 )
+from hulltrack.tracker.config import TrackerConfig
+from hulltrack.tracker.likelihood import observation_ok
+from hulltrack.tracker.state_space import BankStateSpace
 
-__all__ = ["model_floor_mm", "representation_floor_mm", "torch_positions"]
+__all__ = ["feature_optimum", "model_floor_mm", "representation_floor_mm", "torch_positions"]
 
 
 def _rotvec_to_matrix(r: torch.Tensor) -> torch.Tensor:
@@ -130,3 +137,54 @@ def model_floor_mm(gpdm: Any, skeleton: Skeleton, true_poses: np.ndarray, steps:
                 n = torch.linalg.norm(dx, dim=1, keepdim=True)
                 x -= dx * (1 - (radius * float(steps_len.median()) / n).clamp(max=1.0))
     return 1000.0 * np.sqrt(best_e.numpy()), best.numpy()
+
+
+def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sample: int = 16,
+                    radius: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The error budget's feature optimum (module docstring): per frame, f_O^P at the latent
+    point that maximizes Eq. 1 on the frame, over every model of ``bank``.
+
+    The candidates are each model's training latents and ``per_sample`` seeded points per
+    latent, uniform in a ball of ``radius`` x the model's median latent step around it: the
+    region ``model_floor_mm`` searches (its ``radius``), so that the two figures compare the
+    same poses, one chosen by the truth, one by the features.
+
+    Parameters
+    ----------
+    bank : ModelBank (``tracker.protocols.BankLike``).
+    features : (T, F) the frames' features in the bank's normalized units (``bank.normalize``);
+        a frame that is not ``observation_ok`` gets NaN poses and model -1.
+    config : TrackerConfig (Eq. 1's weights, dtype); None: the default.
+
+    Returns
+    -------
+    (T, 51) poses and (T,) the model index of each frame's optimum.
+    """
+    config = TrackerConfig() if config is None else config
+    ssm = BankStateSpace(bank, config, portals=False)
+    rng = np.random.default_rng(seed)
+    cands = []
+    for m in ssm.models:
+        X = m.X_np
+        step = np.linalg.norm(np.diff(X, axis=0), axis=1)
+        r = radius * (float(np.median(step)) if len(step) else 1.0)
+        u = rng.normal(size=(len(X), per_sample, X.shape[1]))
+        u *= (rng.uniform(size=(len(X), per_sample, 1)) ** (1 / X.shape[1])
+              / np.linalg.norm(u, axis=2, keepdims=True))
+        C = np.concatenate([X, (X[:, None] + r * u).reshape(-1, X.shape[1])])
+        cands.append(torch.as_tensor(C, dtype=ssm.dtype, device=ssm.device))
+    F = np.asarray(features, dtype=np.float64)
+    poses = np.full((len(F), N_JOINTS * 3), np.nan)
+    model = np.full(len(F), -1, dtype=np.int64)
+    for t, f in enumerate(F):
+        if not observation_ok(f):
+            continue
+        best = [(float(lc.max()), int(lc.argmax())) for lc in
+                (m.obs.log_c(c, f, *config.eq1_weights) for m, c in zip(ssm.models, cands))]
+        k = int(np.argmax([b[0] for b in best]))
+        if not np.isfinite(best[k][0]):
+            continue
+        x = cands[k][best[k][1]:best[k][1] + 1]
+        poses[t] = np.asarray(ssm.models[k].pred.pose_mean(x).double().cpu())[0]
+        model[t] = k
+    return poses, model

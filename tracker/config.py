@@ -53,6 +53,18 @@ class TrackerConfig:
     ----------
     n_particles : total number of particles over all models (500 in Sec. 6).
     w_v, w_o : the weights of Eq. 1 (0.5, 0.5 in Sec. 6).
+    sharpness : Eq. 1's log c is taken times ``sharpness`` (the effective weights are
+        ``eq1_weights``: sharpness * (w_v, w_o)); 1 is the paper's literal exp(-0.5 sigma^2 -
+        0.5 ||df||^2). How sharp Eq. 1 is depends on the feature units, which the paper leaves
+        open (NOTES.md: "decide: feature normalization"); in this tool's normalized units
+        (``descriptors.normalize``: the median squared distance between nearest training
+        frames is 1) 2 was chosen on training data (issue 11 §5): M5, 200 particles, mean of
+        seeds 0-2 over four cross-subject clips of the leave-one-subject-out training subjects
+        (07_06, 08_03 walk; 09_03, 09_04 run) in a CMU 35 bank, 0.5 / 1 / 2 / 3 / 4 ->
+        RMS 128 (0.06) ... 73.0 / 69.6 / 69.0 / 68.0 mm (sharpness 1 / 2 / 3 / 4), and 13.6 /
+        13.5 / 15.0 / 14.7 mm on the demo (seeds 0-4); lower (flatter) is far worse (0.5:
+        105 mm there, 21 mm on the demo): the particles' weighted mean then averages over
+        poses the frame has ruled out.
     resampling : a name in ``tracker.resampling.SCHEMES``; "systematic" (default) |
         "stratified" | "multinomial" | "residual".
     diffusion : standard deviation of Eq. 2 in units of each model's diffusion scale.
@@ -117,6 +129,11 @@ class TrackerConfig:
         needs volume features.
     heading_window : "track": candidate headings either side of the last frame's, in azimuth
         divisions of 10 degrees.
+    refine_steps : step 4's local refinement (``tracker.refine``): L-BFGS iterations that move
+        each model's estimate to the MAP point of Eq. 1 times the particles' Gaussian (0: the
+        paper's weighted mean latent, no refinement). The particles are not changed.
+    refine_prior : the refinement's Gaussian precision, in units of the particles' own
+        spread (larger: stay nearer the weighted mean).
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -128,6 +145,7 @@ class TrackerConfig:
     n_particles: int = 500
     w_v: float = 0.5
     w_o: float = 0.5
+    sharpness: float = 2.0
     resampling: str = "systematic"
     diffusion: float = 0.5
     diffusion_scale: str = "step"
@@ -145,6 +163,8 @@ class TrackerConfig:
     heading_window: int = 2
     switch_rate: float = 0.2
     min_share: float = 0.2
+    refine_steps: int = 0
+    refine_prior: float = 1.0
     dtype: str = "float32"
     device: str = "cpu"
     num_threads: int | None = 1
@@ -165,7 +185,7 @@ class TrackerConfig:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {tuple(DTYPES)}, got {self.dtype!r}")
-        for name in ("w_v", "w_o", "diffusion", "spread_diffusion", "prune_ratio"):
+        for name in ("w_v", "w_o", "sharpness", "diffusion", "spread_diffusion", "prune_ratio"):
             if not (getattr(self, name) >= 0 and np.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         if not 0 < self.switch_rate < 0.5:
@@ -174,10 +194,18 @@ class TrackerConfig:
             raise ValueError(f"min_share must be in [0, 1], got {self.min_share}")
         if self.prune_ratio >= 1:
             raise ValueError(f"prune_ratio must be < 1, got {self.prune_ratio}")
+        if self.refine_steps < 0 or not (self.refine_prior > 0 and np.isfinite(self.refine_prior)):
+            raise ValueError(f"refine_steps must be >= 0 and refine_prior finite and > 0, got "
+                             f"{self.refine_steps}, {self.refine_prior}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1 or None, got {self.num_threads}")
         if not self.switch_ratio > 1 or self.switch_window < 3:
             raise ValueError("switch_ratio must be > 1 and switch_window >= 3")
+
+    @property
+    def eq1_weights(self) -> tuple[float, float]:
+        """(w_v, w_o) as Eq. 1 uses them: the paper's weights times ``sharpness``."""
+        return self.sharpness * self.w_v, self.sharpness * self.w_o
 
     @property
     def torch_dtype(self) -> torch.dtype:

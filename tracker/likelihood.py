@@ -200,6 +200,18 @@ class ModelLikelihood:
         logc = (-w_v * var - w_o * d2).double().cpu().numpy() - w_o * c_perp
         return np.where(np.isfinite(logc), logc, -np.inf)
 
+    def log_c_differentiable(self, x: torch.Tensor, f: np.ndarray, w_v: float = W_V,
+                             w_o: float = W_O) -> torch.Tensor:
+        """(P,) log c of Eq. 1 as a torch tensor that carries gradients to ``x`` (the fused
+        form only: callers check ``self.fused`` first). For step 4's local refinement
+        (``tracker.refine``); the filter's own weights use ``log_c``."""
+        if not self.fused:
+            raise ValueError("a differentiable Eq. 1 needs the fused GPDM predictor")
+        g, c_perp = self._frame(f)
+        v, var = self._solve(x)
+        d2 = (v.T @ self.B - g).square().sum(1)
+        return -w_v * var - w_o * (d2 + c_perp)
+
     def log_c_candidates(self, x: torch.Tensor, f: np.ndarray, w_v: float = W_V,
                          w_o: float = W_O) -> np.ndarray:
         """(P, S) float64 log c of Eq. 1 of every particle for each of S candidate

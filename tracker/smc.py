@@ -199,14 +199,14 @@ class MultiModelFilter:
         return x, mid, logc, False
 
     def _mixture_pose(self, sel: int, pose: np.ndarray, share: np.ndarray, x: torch.Tensor,
-                      mid: np.ndarray, logc: np.ndarray) -> np.ndarray:
+                      mid: np.ndarray, logc: np.ndarray, f: np.ndarray | None) -> np.ndarray:
         """Step 4 with ``estimate="mixture"``: the models' poses averaged by their score
         shares (Bayesian model averaging; a model below 1e-3 of the mass is left out)."""
         total, acc = share[sel], share[sel] * pose
         for k in np.flatnonzero(share > 1e-3):
             if k == sel or not np.any(mid == k):
                 continue
-            pk, _ = self.ssm.estimate(int(k), x, mid, logc, fallback_pose=pose)
+            pk, _ = self.ssm.estimate(int(k), x, mid, logc, fallback_pose=pose, f=f)
             total, acc = total + share[k], acc + share[k] * pk
         return acc / total
 
@@ -232,9 +232,10 @@ class MultiModelFilter:
             share = counts / counts.sum()
             sel = self.selected if self.selected >= 0 else int(np.argmax(counts))
         if evidence or self.last_pose is None:
-            pose, xbar = self.ssm.estimate(sel, x, mid, logc, fallback_pose=self.last_pose)
+            fe = f if evidence and f is not None and f.ndim == 1 else None
+            pose, xbar = self.ssm.estimate(sel, x, mid, logc, fallback_pose=self.last_pose, f=fe)
             if self.config.estimate == "mixture" and evidence and self.M > 1:
-                pose = self._mixture_pose(sel, pose, share, x, mid, logc)
+                pose = self._mixture_pose(sel, pose, share, x, mid, logc, fe)
         else:  # no evidence: hold the previous estimate
             pose, xbar = self.last_pose, self.last_latent
         heading = self.last_heading
@@ -244,7 +245,7 @@ class MultiModelFilter:
             if evidence and f is not None and f.ndim == 2:
                 k = self.ssm.bounds(mid)
                 heading = self.heading.update(self.models[sel].obs, x[k[sel]:k[sel + 1]], f,
-                                              self.config.w_v, self.config.w_o)
+                                              *self.config.eq1_weights)
         self.last_heading = heading
         switched = self.selected >= 0 and sel != self.selected
         self.logw_next = self.policies.next_log_weights(logc, mid, sel, evidence)

@@ -33,6 +33,7 @@ from hulltrack.motion.skeleton import POSE_DIM
 from hulltrack.tracker.config import TrackerConfig
 from hulltrack.tracker.likelihood import ModelLikelihood, normalize_log_weights
 from hulltrack.tracker.protocols import ActionModelLike, BankLike
+from hulltrack.tracker.refine import refine_latent
 from hulltrack.tracker.resampling import SCHEMES
 
 __all__ = ["BankStateSpace", "LatentModel"]
@@ -315,13 +316,13 @@ class BankStateSpace:
                 continue
             xc = x[lo:hi][torch.as_tensor(cand, device=self.device)]
             if by_evidence:
-                e_m = -m.obs.log_c(xc, f, self.config.w_v, self.config.w_o)
+                e_m = -m.obs.log_c(xc, f, *self.config.eq1_weights)
                 e_n = np.empty(len(cand))
                 tl = m.portal_latent[torch.as_tensor(nn[cand], device=self.device)]
                 for n in np.unique(target[cand]):
                     r = np.flatnonzero(target[cand] == n)
                     e_n[r] = -self.models[n].obs.log_c(tl[torch.as_tensor(r, device=self.device)],
-                                                       f, self.config.w_v, self.config.w_o)
+                                                       f, *self.config.eq1_weights)
                 # a side without a finite likelihood never attracts the particle
                 with np.errstate(invalid="ignore"):
                     diff = np.nan_to_num(np.where(np.isfinite(e_m), e_m, np.inf)
@@ -354,7 +355,7 @@ class BankStateSpace:
         for k, m in enumerate(self.models):
             lo, hi = b[k], b[k + 1]
             if hi > lo:
-                parts.append(m.obs.log_c(x[lo:hi], f, self.config.w_v, self.config.w_o))
+                parts.append(m.obs.log_c(x[lo:hi], f, *self.config.eq1_weights))
         logc = np.concatenate(parts)
         # a particle that drifted to a non-finite place can never be chosen
         bad = ~torch.isfinite(x).all(dim=1).cpu().numpy()
@@ -373,9 +374,12 @@ class BankStateSpace:
         return out
 
     def estimate(self, k: int, x: torch.Tensor, mid: np.ndarray, logc: np.ndarray | None,
-                 fallback_pose: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 fallback_pose: np.ndarray | None = None, f: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
         """Step 4: (pose (51,), mean latent (d,)): f_O^P of the likelihood-weighted mean
         latent of model k's particles (uniform weights when ``logc`` is None or vanishes).
+        With ``config.refine_steps`` and the frame's feature ``f`` (F,), the mean latent is
+        refined against the frame first (``tracker.refine.refine_latent``).
 
         Particles at non-finite places are left out; without any, the mean is the model's
         mean training latent. A non-finite pose is replaced by ``fallback_pose`` (zeros when
@@ -393,6 +397,10 @@ class BankStateSpace:
         xbar = (W[:, None] * np.where(ok[:, None], xs, 0.0)).sum(axis=0)
         if not np.all(np.isfinite(xbar)) or len(xs) == 0:
             xbar = self.models[k].X_np.mean(axis=0)
+        elif self.config.refine_steps and f is not None and logc is not None:
+            c = self.config
+            xbar = refine_latent(self.models[k].obs, xs[ok], W[ok], xbar, f, self.sigma[k],
+                                 c.refine_steps, *c.eq1_weights, c.refine_prior)
         xt = torch.as_tensor(xbar[None], dtype=self.dtype, device=self.device)
         pose = _call(self.models[k].pred.pose_mean, xt, self.dtype).double().cpu().numpy()[0]
         if pose.shape != (POSE_DIM,) or not np.all(np.isfinite(pose)):

@@ -18,6 +18,7 @@ from hulltrack.tools.experiment.budget import (
 from hulltrack.tools.experiment.plot import plot_budget
 from hulltrack.tools.experiment.protocols import group_by_training, loso, make_protocol
 from hulltrack.tools.experiment.records import (
+    FEATURE_OPTIMUM,
     MODEL_FLOOR,
     NEAREST_POSE,
     ORACLE,
@@ -116,7 +117,7 @@ def test_model_floor_is_the_best_model_per_frame(monkeypatch):
 # per-frame errors (mm) of one T1 and one T2 sequence; the T2 one has two frames without model
 T1 = np.array([10.0, 20.0, 30.0])
 T2 = np.array([8.0, 12.0, np.nan, np.nan, 16.0])
-FACTOR = {NEAREST_POSE: 1.0, MODEL_FLOOR: 1.5, ORACLE: 2.0} | dict(
+FACTOR = {NEAREST_POSE: 1.0, MODEL_FLOOR: 1.5, FEATURE_OPTIMUM: 1.75, ORACLE: 2.0} | dict(
     zip(METHODS, (5.0, 4.5, 4.0, 3.5, 3.0)))
 
 
@@ -127,7 +128,7 @@ def _records(protocol="paper", scale=1.0):
             e = err * f * scale
             if col == NEAREST_POSE:
                 out.append(Record.reference(2, q, t, col, e, protocol))
-            elif col == MODEL_FLOOR:
+            elif col in (MODEL_FLOOR, FEATURE_OPTIMUM):
                 out.append(Record.reference(2, q, t, col, e, protocol, "volume"))
             else:
                 ok = np.isfinite(e)
@@ -153,7 +154,8 @@ def test_budget_table_pools_each_column_over_frames_with_a_model():
     assert NEAREST_POSE not in table["Set2 T2"]["selection_away"]
     # the budget's order holds by construction of these records: floor <= model floor <= ...
     cells = table["Set2 T1"]
-    assert cells[NEAREST_POSE] < cells[MODEL_FLOOR] < cells[ORACLE] < cells["M5"]
+    assert (cells[NEAREST_POSE] < cells[MODEL_FLOOR] < cells[FEATURE_OPTIMUM] < cells[ORACLE]
+            < cells["M5"])
 
 
 def test_protocols_are_compared_on_the_frames_both_score():
@@ -200,14 +202,16 @@ def test_results_carry_the_budget_the_targets_and_the_learning_times(tmp_path):
     assert note.startswith("Set2 T2 (volume): missed M5_near_floor, M5_near_model_floor, "
                            "M5_selects")
     assert f"oracle selection {2.0 * _rms(T2):.1f} mm" in note
+    assert f"feature optimum {1.75 * _rms(T2):.1f} mm" in note
+    assert f"the features {0.25 * _rms(T2):+.1f} mm" in note
     assert any(line.startswith("Set2 T2 (volume): missed") for line in r["limits"])
     (row,) = r["learning"]
     assert row["ratio_unified_over_independent"] == pytest.approx({"wall_s": 3.0,
                                                                    "cpu_s": 2.5})
     md = format_markdown(to_jsonable(r))
     assert "## Where the error comes from (error budget)" in md
-    assert ("| | nearest training pose | model floor | oracle selection | M1 | M2 | M3 | M4 | "
-            "M5 | frames | M5 selection away (%) |") in md
+    assert ("| | nearest training pose | model floor | feature optimum | oracle selection | M1 | "
+            "M2 | M3 | M4 | M5 | frames | M5 selection away (%) |") in md
     assert f"| Set2 T2 | {_rms(T2):.1f} | " in md and "| 3 (+2 no model) | 75 |" in md
     assert "### volume, loso protocol" in md and "| 3.00 (2.50) |" in md
     assert "no model" in r["no_model_rule"]

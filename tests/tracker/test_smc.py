@@ -271,3 +271,41 @@ def test_real_lost_frames_no_nan(real, switching):
             assert np.all(np.isfinite(a))
         assert not np.isnan(r.log_scores).any()
         assert action_accuracy(r.selected_action[25:], seq.labels[25:60]) >= 0.9
+
+
+def test_real_refinement_changes_the_estimate_only(real, switching):
+    """Step 4's refinement (``TrackerConfig.refine_steps``) moves the reported latent and pose
+    and nothing else: particles, model masses, selection and re-spreads are bit-identical with
+    and without it (same seed)."""
+    from hulltrack.tracker import TrackerConfig
+
+    seq, F = switching
+    bank = real.banks["independent"]
+    a = track(bank, F[:60], "M5", TrackerConfig(), seed=2, keep_particles=True)
+    b = track(bank, F[:60], "M5", TrackerConfig(refine_steps=5), seed=2, keep_particles=True)
+    for name in ("particles", "particle_model", "selected", "respread", "score_share"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    moved = np.linalg.norm(a.latent_mean - b.latent_mean, axis=1)
+    assert (moved > 1e-6).mean() > 0.5
+    assert not np.array_equal(a.poses, b.poses)
+
+
+def test_real_feature_optimum_recovers_training_frames(real):
+    """The error budget's feature optimum (``tracker.budget.feature_optimum``): on a training
+    clip's own features the latent Eq. 1 likes best is that frame's own region, so its pose is
+    near the truth, in the clip's own model; a frame without evidence gets NaN and -1; same
+    seed, same answer."""
+    from hulltrack.tracker.budget import feature_optimum
+    from hulltrack.tracker.metrics import pose_error
+
+    bank = real.banks["independent"]
+    for k, a in enumerate(real.acts):
+        F = bank.normalize(a.features[:30]).copy()
+        F[5] = 0.0
+        poses, model = feature_optimum(bank, F)
+        assert model[5] == -1 and np.isnan(poses[5]).all()
+        ok = model >= 0
+        assert (model[ok] == k).mean() >= 0.9
+        assert pose_error(a.motion.skeleton, poses[ok], a.motion.poses[:30][ok]).rms_mm < 25.0
+        again, _ = feature_optimum(bank, F)
+        np.testing.assert_array_equal(np.nan_to_num(poses), np.nan_to_num(again))

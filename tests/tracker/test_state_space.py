@@ -92,8 +92,10 @@ def test_diffuse_has_each_models_sigma():
         np.testing.assert_allclose(x2[mid == k].std(), ssm.sigma[k], rtol=0.03)
 
 
-def test_log_weight_is_eq1_and_never_nan():
-    ssm = _ssm(dtype="float64", w_v=0.3, w_o=0.8)
+@pytest.mark.parametrize("sharpness", [1.0, 2.0, 0.25])
+def test_log_weight_is_eq1_and_never_nan(sharpness):
+    """Step 3 is Eq. 1 with the weights times ``sharpness`` (1: the paper's literal)."""
+    ssm = _ssm(dtype="float64", w_v=0.3, w_o=0.8, sharpness=sharpness)
     x, mid = ssm.spread(30, np.random.default_rng(4))
     x[5] = torch.nan
     f = np.random.default_rng(5).normal(size=ssm.feature_dim)
@@ -102,7 +104,8 @@ def test_log_weight_is_eq1_and_never_nan():
     for k, m in enumerate(ssm.models):
         sel = np.flatnonzero((mid == k) & np.isfinite(logc))
         xs = x[torch.as_tensor(sel)]
-        ref = log_likelihood(m.pred.variance(xs), m.pred.feature_mean(xs), f, 0.3, 0.8)
+        ref = log_likelihood(m.pred.variance(xs), m.pred.feature_mean(xs), f,
+                             0.3 * sharpness, 0.8 * sharpness)
         np.testing.assert_allclose(logc[sel], ref.numpy(), rtol=1e-12)
 
 

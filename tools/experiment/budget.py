@@ -17,6 +17,7 @@ import numpy as np
 from hulltrack.motion.registry import METHODS
 from hulltrack.tools.experiment.records import (
     BUDGET,
+    FEATURE_OPTIMUM,
     MODEL_FLOOR,
     NEAREST_POSE,
     ORACLE,
@@ -102,7 +103,8 @@ def budget_tables(records: list[Record]) -> dict:
 
 
 def protocol_comparison(records: list[Record], a: str = "paper", b: str = "loso",
-                        columns: tuple[str, ...] = (NEAREST_POSE, MODEL_FLOOR, ORACLE, "M5")
+                        columns: tuple[str, ...] = (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM,
+                                                    ORACLE, "M5")
                         ) -> dict:
     """``{feature: {row: {protocol: {column: RMS mm}, "frames", "sequences"}}}``: protocols
     ``a`` and ``b`` pooled over the sequences both ran and the frames both score."""
@@ -179,6 +181,7 @@ def check_targets(results: dict, targets: Targets | None = None, protocol: str =
             "M5_selection_away": None if sel is None else float(sel),
             "M5_selects": None if sel is None else bool(sel >= targets.selection),
             "oracle_mm": budget.get(row, {}).get(ORACLE),
+            "feature_optimum_mm": budget.get(row, {}).get(FEATURE_OPTIMUM),
             "paper_M5_mm": None if paper_m5 is None else float(paper_m5[METHODS.index("M5")]),
             "M5_at_or_below_paper": (None if paper_m5 is None
                                      else bool(m5 <= float(paper_m5[METHODS.index("M5")]))),
@@ -193,7 +196,8 @@ TESTS = ("M5_lowest", "M5_below_M3", "M5_near_floor", "M5_near_model_floor", "M5
 
 def missed_target_notes(targets: list[dict]) -> list[str]:
     """One line per row with a missed target: the budget's numbers (where the millimetres
-    go: model floor over nearest pose, oracle over model floor, M5 over oracle)."""
+    go: model floor over nearest pose, feature optimum over model floor, oracle over feature
+    optimum, M5 over oracle)."""
     lines = []
     for t in targets:
         missed = [k for k in TESTS if t.get(k) is False]
@@ -201,11 +205,14 @@ def missed_target_notes(targets: list[dict]) -> list[str]:
             continue
         near, model, oracle, m5 = (t.get("nearest_pose_mm"), t.get("model_floor_mm"),
                                    t.get("oracle_mm"), t["M5_mm"])
+        optimum = t.get("feature_optimum_mm")
         parts = [f"{t['row']} ({t['feature']}): missed {', '.join(missed)}. M5 {m5:.1f} mm"]
         if near is not None:
             parts.append(f"nearest training pose {near:.1f} mm ({m5 / near:.2f}x)")
         if model is not None:
             parts.append(f"model floor {model:.1f} mm ({m5 / model:.2f}x)")
+        if optimum is not None:
+            parts.append(f"feature optimum {optimum:.1f} mm")
         if oracle is not None:
             parts.append(f"oracle selection {oracle:.1f} mm")
         if t.get("M5_selection_away") is not None:
@@ -214,7 +221,11 @@ def missed_target_notes(targets: list[dict]) -> list[str]:
         steps = []
         if near is not None and model is not None:
             steps.append(f"model {model - near:+.1f} mm (model floor - nearest pose)")
-        if model is not None and oracle is not None:
+        if model is not None and optimum is not None and oracle is not None:
+            steps.append(f"the features {optimum - model:+.1f} mm (feature optimum - model "
+                         f"floor), the filter within the true model {oracle - optimum:+.1f} mm "
+                         "(oracle - feature optimum)")
+        elif model is not None and oracle is not None:
             steps.append(f"tracking within the true model {oracle - model:+.1f} mm (oracle - "
                          "model floor)")
         if oracle is not None:

@@ -5,6 +5,8 @@ The figures themselves are ``tracker.budget``'s; here they are taken per sequenc
 - ``nearest_pose_mm``: the representation floor, the nearest training pose of any action;
 - ``model_floor_mm``: the model floor, the best pose any model of the independent bank
   expresses per frame;
+- ``feature_optimum_mm``: the feature optimum, per frame the pose at the latent point of any
+  model that Eq. 1 scores highest on the frame's own feature (no dynamics, no particles);
 - ``scored_frames``: the frames with a model (the no-model rule of ``sets.toml``): the others
   are NaN in every figure of the sequence, and left out of its RMS and selection.
 """
@@ -17,10 +19,10 @@ import numpy as np
 
 from hulltrack.motion.bank import ModelBank
 from hulltrack.motion.skeleton import Motion
+from hulltrack.tracker.budget import feature_optimum, representation_floor_mm
 from hulltrack.tracker.budget import model_floor_mm as _model_floor
-from hulltrack.tracker.budget import representation_floor_mm
 
-__all__ = ["model_floor_mm", "nearest_pose_mm", "scored_frames"]
+__all__ = ["feature_optimum_mm", "model_floor_mm", "nearest_pose_mm", "scored_frames"]
 
 
 def scored_frames(labels: Sequence[str], actions: Sequence[str]) -> np.ndarray:
@@ -59,4 +61,26 @@ def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]) -> np.n
     out = np.min([_model_floor(m.gpdm, test.skeleton, test.poses)[0] for m in bank.models],
                  axis=0)
     out[~np.isin(labels, names)] = np.nan
+    return out
+
+
+def feature_optimum_mm(bank: ModelBank, features_raw: np.ndarray, test: Motion,
+                       labels: Sequence[str]) -> np.ndarray:
+    """(T,) per-frame RMS (mm) of the feature optimum (``tracker.budget.feature_optimum``):
+    the pose the bank's models express at the latent point Eq. 1 likes best for each frame's
+    raw feature ``features_raw`` (T, F), without dynamics; between the model floor and this
+    figure lies what the features cannot tell apart, between it and the oracle track what the
+    filter adds or loses. NaN where the frame's action has no model, or without evidence."""
+    from hulltrack.tracker.metrics import pose_error
+
+    labels = np.asarray(list(labels), dtype=object)
+    if len(labels) != len(test) or len(features_raw) != len(test):
+        raise ValueError(f"{len(labels)} labels and {len(features_raw)} features for the "
+                         f"{len(test)} frames of {test.name!r}")
+    poses, model = feature_optimum(bank, bank.normalize(np.asarray(features_raw)))
+    ok = model >= 0
+    out = np.full(len(test), np.nan)
+    if ok.any():
+        out[ok] = pose_error(test.skeleton, poses[ok], test.poses[ok]).per_frame_mm
+    out[~np.isin(labels, [m.name for m in bank.models])] = np.nan
     return out

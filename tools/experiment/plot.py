@@ -105,6 +105,7 @@ def draw_figure14(ax, figure: Figure14, title: str | None = None) -> None:
 # the budget's bars, floor to method: (key in a budget row, legend, colour)
 _BARS = (("nearest_pose", "nearest training pose", "0.75"),
          ("model_floor", "model floor", "tab:green"),
+         ("feature_optimum", "feature optimum", "tab:olive"),
          ("oracle", "oracle selection", "tab:purple"),
          ("M5", "M5", "tab:red"))
 
@@ -121,24 +122,24 @@ def plot_budget(results: dict, path: Path) -> Path | None:
     plt = _pyplot()
     fig, axes = plt.subplots(len(panels), 1, figsize=(11, 3.6 * len(panels)), dpi=110,
                              squeeze=False)
-    width = 0.16
+    width = 0.13
     for ax, (protocol, feature, table) in zip(axes[:, 0], panels):
         rows = list(table)
         x = np.arange(len(rows))
         for k, (key, label, color) in enumerate(_BARS):
             vals = [table[r].get(key) for r in rows]
-            ax.bar(x + (k - 2) * width, [np.nan if v is None else v for v in vals], width,
+            ax.bar(x + (k - 2.5) * width, [np.nan if v is None else v for v in vals], width,
                    label=label, color=color)
         best = []
         for r in rows:
             have = {m: table[r][m] for m in ("M1", "M2", "M3", "M4")
                     if table[r].get(m) is not None}
             best.append(min(have, key=have.get) if have else None)
-        ax.bar(x + 2 * width, [np.nan if b is None else table[r][b] for r, b in zip(rows, best)],
+        ax.bar(x + 2.5 * width, [np.nan if b is None else table[r][b] for r, b in zip(rows, best)],
                width, label="best of M1-M4", color="tab:blue")
         for xi, b, r in zip(x, best, rows):
             if b is not None:
-                ax.text(xi + 2 * width, table[r][b], b, ha="center", va="bottom", fontsize=7)
+                ax.text(xi + 2.5 * width, table[r][b], b, ha="center", va="bottom", fontsize=7)
         ax.set_xticks(x, rows)
         ax.set_ylabel("RMS joint error (mm)")
         ax.set_title(f"Where the error comes from: {feature}, {protocol} protocol", fontsize=10)

@@ -4,7 +4,8 @@
 capture). ``Record``: one estimate of one test sequence's poses: a method's track (M1-M5,
 with a feature type) or one of the error budget's figures (issue 11 section 1):
 ``NEAREST_POSE`` (the representation floor, no features), ``MODEL_FLOOR`` (the independent
-bank's model floor) and ``ORACLE`` (the M5 filter with its particles held in the true
+bank's model floor), ``FEATURE_OPTIMUM`` (per frame, the latent point Eq. 1 scores highest,
+without dynamics) and ``ORACLE`` (the M5 filter with its particles held in the true
 action's model). Frames whose action has no model in the record's banks are NaN in
 ``per_frame_mm`` and counted in ``no_model``; ``protocol`` and ``group`` say which training
 the record's banks had.
@@ -19,16 +20,18 @@ import numpy as np
 
 from hulltrack.tracker.metrics import transition_mask
 
-__all__ = ["BUDGET", "MODEL_FLOOR", "NEAREST_POSE", "ORACLE", "SELECTION_MARGIN", "Record",
+__all__ = ["BUDGET", "FEATURE_OPTIMUM", "MODEL_FLOOR", "NEAREST_POSE", "ORACLE", "SELECTION_MARGIN", "Record",
            "SequenceInfo", "selection_accuracy"]
 
 NEAREST_POSE = "nearest_pose"
 """The ``method`` of the nearest-training-pose reference (``floors.nearest_pose_mm``)."""
 MODEL_FLOOR = "model_floor"
 """The ``method`` of the model floor (``floors.model_floor_mm``)."""
+FEATURE_OPTIMUM = "feature_optimum"
+"""The ``method`` of the feature optimum (``floors.feature_optimum_mm``)."""
 ORACLE = "oracle"
 """The ``method`` of the oracle-selection track (``tools.pipeline.track(oracle=True)``)."""
-BUDGET = (NEAREST_POSE, MODEL_FLOOR, ORACLE)
+BUDGET = (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM, ORACLE)
 """The error budget's figures beside the methods, in the budget table's order."""
 
 SELECTION_MARGIN = 15

@@ -27,6 +27,7 @@ from hulltrack.tools.experiment.budget import (
 )
 from hulltrack.tools.experiment.plot import Figure14
 from hulltrack.tools.experiment.records import (
+    FEATURE_OPTIMUM,
     MODEL_FLOOR,
     NEAREST_POSE,
     ORACLE,
@@ -50,7 +51,7 @@ NO_MODEL_RULE = (
 """How frames without a model are treated (said in tables.md)."""
 
 _NAMES = {NEAREST_POSE: "nearest training pose", MODEL_FLOOR: "model floor",
-          ORACLE: "oracle selection"}
+          FEATURE_OPTIMUM: "feature optimum", ORACLE: "oracle selection"}
 
 
 def _set_results(results: dict, s: ExperimentSet, infos: list[SequenceInfo],
@@ -248,10 +249,13 @@ def _budget_tables(results: dict) -> list[str]:
              ("RMS joint error (mm) over the same frames: the nearest training pose (any "
               "action: the representation floor), the model floor (per frame, the best "
               "pose any model of the independent bank expresses, each at its best latent "
-              "point, `tracker.budget.model_floor_mm`), the oracle-selection track (M5's "
-              "filter with its particles held in the true action's model), and M1-M5. Model "
-              "floor to "
-              "oracle: tracking within the right model; oracle to M5: choosing the model. "
+              "point, `tracker.budget.model_floor_mm`), the feature optimum (per frame, the "
+              "pose at the latent point of any model that Eq. 1 scores highest on the frame's "
+              "own feature, with no dynamics and no particles, `tracker.budget."
+              "feature_optimum`), the oracle-selection track (M5's filter with its particles "
+              "held in the true action's model), and M1-M5. Model floor to feature optimum: "
+              "what the features cannot tell apart; feature optimum to oracle: what the "
+              "filter's dynamics add (negative) or lose; oracle to M5: choosing the model. "
               "`budget.png` draws these per set."), "", f"{results.get('no_model_rule', '')}", ""]
     for protocol, by_feature in budget.items():
         for feature, table in by_feature.items():
@@ -292,7 +296,7 @@ def _protocols(results: dict) -> list[str]:
     comparison = results.get("protocol_comparison", {})
     for feature, rows in comparison.items():
         ps = [p for p in ("paper", "loso") if any(p in r for r in rows.values())]
-        cols = [c for c in (NEAREST_POSE, MODEL_FLOOR, ORACLE, "M5")
+        cols = [c for c in (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM, ORACLE, "M5")
                 if any(c in r.get(p, {}) for r in rows.values() for p in ps)]
         lines += [(f"### The two protocols side by side, {feature} (RMS mm over the sequences "
                    "and frames both score)"), "",

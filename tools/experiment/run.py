@@ -32,7 +32,12 @@ from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
 from hulltrack.motion.skeleton import Motion
 from hulltrack.motion.threads import torch_threads
 from hulltrack.tools import logs
-from hulltrack.tools.experiment.floors import model_floor_mm, nearest_pose_mm, scored_frames
+from hulltrack.tools.experiment.floors import (
+    feature_optimum_mm,
+    model_floor_mm,
+    nearest_pose_mm,
+    scored_frames,
+)
 from hulltrack.tools.experiment.jobs import Workers
 from hulltrack.tools.experiment.plot import Figure14, plot_budget, plot_figure14
 from hulltrack.tools.experiment.protocols import (
@@ -43,6 +48,7 @@ from hulltrack.tools.experiment.protocols import (
 )
 from hulltrack.tools.experiment.provenance import REPO, load_average, machine_info, now
 from hulltrack.tools.experiment.records import (
+    FEATURE_OPTIMUM,
     MODEL_FLOOR,
     NEAREST_POSE,
     ORACLE,
@@ -66,7 +72,14 @@ from hulltrack.tools.io.bank_file import load_bank
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.jsonio import to_jsonable
-from hulltrack.tools.pipeline import ReconSettings, describe, evaluate, track, train
+from hulltrack.tools.pipeline import (
+    ReconSettings,
+    capture_features,
+    describe,
+    evaluate,
+    track,
+    train,
+)
 
 __all__ = ["DEFAULT_DATA", "run_experiment"]
 
@@ -181,12 +194,18 @@ def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
         return report, list(result.selected_action), time.perf_counter() - t0
 
 
-def _model_floor(bank: Path, capture: Path, labels: tuple[str, ...]) -> tuple[np.ndarray, float]:
-    """The sequence's per-frame model floor (``floors.model_floor_mm``) and the seconds."""
+def _model_floor(ctx: _Ctx, bank: Path, capture: Path, labels: tuple[str, ...]
+                 ) -> tuple[np.ndarray, np.ndarray, float]:
+    """The sequence's per-frame model floor (``floors.model_floor_mm``), its feature optimum
+    (``floors.feature_optimum_mm``, on the features the tracks see) and the seconds."""
     with torch_threads(TORCH_THREADS):
         t0 = time.perf_counter()
-        floor = model_floor_mm(load_bank(bank), Capture.open(capture).motion(), labels)
-        return floor, time.perf_counter() - t0
+        b, cap = load_bank(bank), Capture.open(capture)
+        motion = cap.motion()
+        floor = model_floor_mm(b, motion, labels)
+        raw, _ = capture_features(cap, b, ctx.recon, progress=False)
+        optimum = feature_optimum_mm(b, raw, motion, labels)
+        return floor, optimum, time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------- one set
@@ -311,7 +330,7 @@ def _submit_tracks(run: _Run, s: ExperimentSet, groups: list[_Group],
         for q in g.sequences:
             capture = test_caps[q.name]
             floors[(g, q)] = run.workers.submit(
-                _model_floor, run.bank_dir(n, g.training, g.feature, "independent"), capture,
+                _model_floor, run.ctx, run.bank_dir(n, g.training, g.feature, "independent"), capture,
                 info[q.name].labels, after=[bank_jobs[(g, "independent")], prepared[capture]])
     return tracks, floors
 
@@ -339,12 +358,13 @@ def _track_groups(run: _Run, s: ExperimentSet, info: dict[str, SequenceInfo], tr
     t0 = time.perf_counter()
     floors = run.workers.gather(list(floor_jobs.values()))
     run.timing["budget"] += time.perf_counter() - t0
-    for (g, q), (floor, seconds) in zip(floor_at, floors):
+    for (g, q), (floor, optimum, seconds) in zip(floor_at, floors):
         run.work["budget"] += seconds
         scored = scored_frames(info[q.name].labels, g.training.clips)
-        records.append(Record.reference(n, q.name, q.t, MODEL_FLOOR,
-                                        np.where(scored, floor, np.nan), g.protocol, g.feature,
-                                        g.training.name))
+        for name, per_frame in ((MODEL_FLOOR, floor), (FEATURE_OPTIMUM, optimum)):
+            records.append(Record.reference(n, q.name, q.t, name,
+                                            np.where(scored, per_frame, np.nan), g.protocol,
+                                            g.feature, g.training.name))
     return records, done
 
 
