@@ -116,6 +116,42 @@ def natural(text: str) -> int:
     return value
 
 
+# TrackerConfig fields that have flags of their own (--particles, --heading)
+_TRACKER_FLAGS = {"n_particles": "--particles", "heading": "--heading"}
+
+
+@_typed((str,))
+def tracker_setting(text: str) -> tuple[str, object]:
+    """``KEY=VALUE``: one ``tracker.TrackerConfig`` field, its value read as the field's type
+    (the field's validation runs when the track starts, before any work)."""
+    import dataclasses
+
+    from hulltrack.tracker import TrackerConfig
+
+    key, eq, raw = text.partition("=")
+    key = key.strip().replace("-", "_")
+    fields = {f.name: f for f in dataclasses.fields(TrackerConfig)}
+    if not eq or key not in fields:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give KEY=VALUE with KEY one of "
+            f"{', '.join(k for k in fields if k not in _TRACKER_FLAGS)}")
+    if key in _TRACKER_FLAGS:
+        raise argparse.ArgumentTypeError(f"{key}: use {_TRACKER_FLAGS[key]}")
+    default = getattr(TrackerConfig(), key)
+    raw = raw.strip()
+    if default is None or isinstance(default, (int, float)) and not isinstance(default, bool):
+        if raw.lower() == "none" and key == "num_threads":
+            return key, None
+        try:
+            value: object = (int(raw) if isinstance(default, int) or default is None
+                             else float(raw))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{key}: {raw!r} is not a number") from None
+    else:
+        value = raw
+    return key, value
+
+
 @_typed((int, float))
 def positive_float(text: str) -> float:
     """A finite number > 0."""
@@ -411,6 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=positive_float,
                    help="the subject's standing height in metres, for the exported skeleton "
                         "(default: the mocap's, else the hull's)")
+    p.add_argument("--tracker", type=tracker_setting, action="append",
+                   metavar="KEY=VALUE",
+                   help="a filter setting (hulltrack.tracker.TrackerConfig), repeatable, e.g. "
+                        "sharpness=1 model_mass=global estimate=selected action_label=model "
+                        "for the paper's literal Eq. 1 and M5, or refine_steps=5")
     _recon_args(p, of_bank=True)
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="a rerun recording of the track (error curves when the capture has mocap)")

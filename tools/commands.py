@@ -164,12 +164,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_track(args: argparse.Namespace) -> int:
+    settings = dict(args.tracker or ())
+    pipeline.tracker_config(args.particles, args.heading, settings)  # refused before any work
     out = args.out or pipeline.default_track_path(args.capture, args.bank, args.method,
-                                                  args.particles, args.seed)
+                                                  args.particles, args.seed,
+                                                  heading=args.heading, tracker=settings)
     result = pipeline.track(args.capture, args.bank, method=args.method,
                             particles=args.particles, seed=args.seed,
                             recon=_recon_asked(args) or None, out=out, rrd=args.rrd,
-                            height=args.height, heading=args.heading)
+                            height=args.height, heading=args.heading, tracker=settings)
     note = pipeline.respread_message(result)
     if note:
         log.info(note)

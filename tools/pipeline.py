@@ -488,11 +488,31 @@ def capture_features(cap: Capture, bank, recon: ReconSettings,
 
 
 def default_track_path(capture: Path, bank_dir: Path, method: str, particles: int,
-                       seed: int) -> Path:
-    """Where ``hulltrack track`` writes a track without ``--out``: in the capture."""
+                       seed: int, heading: str = "fixed",
+                       tracker: Mapping[str, Any] | None = None) -> Path:
+    """Where ``hulltrack track`` writes a track without ``--out``: in the capture, one folder
+    per bank, method, particles, seed and filter settings (a tracked heading or ``tracker``
+    settings other than the defaults get folders of their own)."""
     cap = Capture.open(capture)
-    return cap.derived("track", {"bank": str(Path(bank_dir).resolve()), "method": method,
-                                 "particles": particles, "seed": seed}) / "track.npz"
+    key = {"bank": str(Path(bank_dir).resolve()), "method": method, "particles": particles,
+           "seed": seed}
+    if heading != "fixed":
+        key["heading"] = heading
+    if tracker:
+        key["tracker"] = dict(sorted(tracker.items()))
+    return cap.derived("track", key) / "track.npz"
+
+
+def tracker_config(particles: int, heading: str = "fixed",
+                   tracker: Mapping[str, Any] | None = None) -> TrackerConfig:
+    """The filter's settings of a track: ``TrackerConfig`` with the particles, the heading
+    and the ``tracker`` fields given (the rest its defaults); an unknown key or a bad value
+    is a ``UserError`` naming it."""
+    try:
+        return TrackerConfig(**({"n_particles": particles, "heading": heading}
+                                | dict(tracker or {})))
+    except (TypeError, ValueError) as exc:
+        raise UserError(f"tracker settings {dict(tracker or {})}: {exc}") from None
 
 
 def _load_compared(paths: Sequence[Path]) -> list[TrackResult]:
@@ -524,7 +544,8 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
           recon: ReconSettings | Mapping[str, Any] | None = None, out: Path | None = None,
           rrd: Path | None = None, progress: bool = True, compare: Sequence[Path] = (),
           keep_particles: bool | None = None, oracle: bool = False,
-          height: float | None = None, heading: str = "fixed") -> TrackResult:
+          height: float | None = None, heading: str = "fixed",
+          tracker: Mapping[str, Any] | None = None) -> TrackResult:
     """Track a capture with a bank (Sec. 4.1); returns the TrackResult.
 
     The features are computed with the bank's own reconstruction settings, so that the
@@ -542,12 +563,15 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     A capture without mocap tracks and records as one with it, less the truth.
     ``heading``: "track" follows a subject who faces any way or turns (``tracker.heading``,
     volume banks), "fixed" (the paper's) assumes the training captures' heading.
+    ``tracker``: further ``TrackerConfig`` fields (``tracker_config``), e.g. the paper's
+    literal ``{"sharpness": 1}``.
     """
     if method not in registry.METHODS:
         raise UserError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
+    config = tracker_config(particles, heading, tracker)
     try:
-        return _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress,
-                      compare, keep_particles, oracle, height, heading)
+        return _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress,
+                      compare, keep_particles, oracle, height)
     except BaseException:
         if out is not None and Path(out).parent.parent.name == "derived":
             # the default track folder made for this run (default_track_path)
@@ -555,8 +579,8 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
         raise
 
 
-def _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress, compare,
-           keep_particles, oracle, height, heading) -> TrackResult:
+def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, compare,
+           keep_particles, oracle, height) -> TrackResult:
     """The body of ``track``."""
     cap = Capture.open(capture)
     with bank_lock(bank_dir, wait=True, shared=True):  # not while a train rewrites it
@@ -581,7 +605,7 @@ def _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress
     keep = rrd is not None if keep_particles is None else keep_particles
     try:
         result = run_filter(bank, raw, method=method,
-                            config=TrackerConfig(n_particles=particles, heading=heading), seed=seed,
+                            config=config, seed=seed,
                             progress=bar.tick, keep_particles=keep, oracle=hold)
     finally:
         bar.finish()
@@ -589,13 +613,21 @@ def _track(capture, bank_dir, method, particles, seed, recon, out, rrd, progress
     if out is not None:
         save_track_with_sidecar(result, Path(out), {
             "capture": str(Path(capture).resolve()), "bank": str(Path(bank_dir).resolve()),
-            "method": method, "particles": particles, "seed": seed,
+            "method": method, "particles": config.n_particles, "seed": seed,
+            "tracker": _changed_settings(config),
             "frames_without_evidence": blind.tolist()}, world)
     if rrd is not None:
         log_track(cap, bank, result, hulls, rrd, compare=_load_compared(compare),
                   progress=progress, world=world, features=raw,
                   silhouettes=hull_entry(cap, recon).file("silhouettes"))
     return result
+
+
+def _changed_settings(config: TrackerConfig) -> dict:
+    """The ``TrackerConfig`` fields that differ from the defaults (the sidecar's record)."""
+    default = TrackerConfig().to_dict()
+    return {k: v for k, v in config.to_dict().items()
+            if k != "n_particles" and v != default[k]}
 
 
 def save_track_with_sidecar(result: TrackResult, out: Path, meta: dict,

@@ -54,17 +54,22 @@ class TrackerConfig:
     n_particles : total number of particles over all models (500 in Sec. 6).
     w_v, w_o : the weights of Eq. 1 (0.5, 0.5 in Sec. 6).
     sharpness : Eq. 1's log c is taken times ``sharpness`` (the effective weights are
-        ``eq1_weights``: sharpness * (w_v, w_o)); 1 is the paper's literal exp(-0.5 sigma^2 -
+        ``eq1_weights``: sharpness x (w_v, w_o)); 1 is the paper's literal exp(-0.5 sigma^2 -
         0.5 ||df||^2). How sharp Eq. 1 is depends on the feature units, which the paper leaves
         open (NOTES.md: "decide: feature normalization"); in this tool's normalized units
-        (``descriptors.normalize``: the median squared distance between nearest training
-        frames is 1) 2 was chosen on training data (issue 11 §5): M5, 200 particles, mean of
-        seeds 0-2 over four cross-subject clips of the leave-one-subject-out training subjects
-        (07_06, 08_03 walk; 09_03, 09_04 run) in a CMU 35 bank, 0.5 / 1 / 2 / 3 / 4 ->
-        RMS 128 (0.06) ... 73.0 / 69.6 / 69.0 / 68.0 mm (sharpness 1 / 2 / 3 / 4), and 13.6 /
-        13.5 / 15.0 / 14.7 mm on the demo (seeds 0-4); lower (flatter) is far worse (0.5:
-        105 mm there, 21 mm on the demo): the particles' weighted mean then averages over
-        poses the frame has ruled out.
+        (``descriptors.normalize``: median squared distance between nearest training frames
+        1) 2 was chosen on training data (issue 11 §5). M5, 200 particles, RMS mm, mean of
+        seeds 0-2 over four cross-subject clips of the leave-one-subject-out training
+        subjects (07_06, 08_03 walk; 09_03, 09_04 run; 40 frames each) in a CMU 35 walk/jog
+        bank / a real-transition window of 13_31 (toe touch -> twist -> jog, 98 frames) in a
+        bank of 13_31's own labelled segments / the demo (seeds 0-4, 500 particles):
+        sharpness 0.5: 89.2 / 186.6 / 21.4; 1: 73.0 / 190.1 / 13.7; 2: 69.6 / 190.2 / 13.5;
+        3: 69.0 / 195.1 / 15.0; 4: 68.0 / 197.5 / 14.7; 8: 68.4 / 203.1 / 15.9. A flatter
+        Eq. 1 lets the weighted mean average over poses the frame has ruled out; a much
+        sharper one leaves a few particles to carry a change of action. The feature
+        optimum (``tracker.budget.feature_optimum``) of the four clips is 65.1, 69.6, 56.9 and
+        74.3 mm against M5's 67.1, 76.6, 57.5 and 77.2 mm: at 2 the filter is within a few
+        mm of what the features alone can tell.
     resampling : a name in ``tracker.resampling.SCHEMES``; "systematic" (default) |
         "stratified" | "multinomial" | "residual".
     diffusion : standard deviation of Eq. 2 in units of each model's diffusion scale.
@@ -131,7 +136,12 @@ class TrackerConfig:
         divisions of 10 degrees.
     refine_steps : step 4's local refinement (``tracker.refine``): L-BFGS iterations that move
         each model's estimate to the MAP point of Eq. 1 times the particles' Gaussian (0: the
-        paper's weighted mean latent, no refinement). The particles are not changed.
+        paper's weighted mean latent, no refinement). The particles are not changed. Off by
+        default: on the checks of ``sharpness`` (sharpness 2), 5 steps give 69.6 -> 67.2 mm
+        on the four cross-subject clips and 190.2 -> 189.1 mm on 13_31, but 13.5 -> 14.9 mm
+        on the demo, at about 5x the tracking time; the gain is the last few mm between the
+        particles' mean and the feature optimum, which the demo's mismatched body turns into
+        a loss.
     refine_prior : the refinement's Gaussian precision, in units of the particles' own
         spread (larger: stay nearer the weighted mean).
     dtype : "float32" | "float64", the predictors' dtype on the hot path.

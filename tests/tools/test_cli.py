@@ -15,6 +15,7 @@ import io
 import json
 import re
 from importlib import metadata
+from pathlib import Path
 
 import pytest
 
@@ -297,3 +298,26 @@ def test_train_opens_every_capture_before_working_on_any(tiny, tmp_path, capsys)
                                    f"jog={missing}", "--out", str(tmp_path / "bank")])
     assert code == 2 and out == "" and ONE_ERROR_LINE.match(err) and str(missing) in err
     assert not (tmp_path / "bank").exists()
+
+
+def test_tracker_settings_reach_the_track_and_its_sidecar(tiny, tmp_path, capsys):
+    """``track --tracker KEY=VALUE``: the track's config has it, the sidecar records what
+    differs from the defaults, and the default track folder is not the default settings'."""
+    root, _ = tiny
+    bank = tmp_path / "bank"
+    assert _run(capsys, ["train", "--action", f"walk={root / 'walk'}", "--action",
+                         f"jog={root / 'jog'}", "--out", str(bank), "--iters", "5", "-q"])[0] == 0
+    base = ["track", str(root / "walk"), "--bank", str(bank), "--particles", "30", "-q"]
+    code, plain, _ = _run(capsys, base)
+    code2, literal, err = _run(capsys, base + ["--tracker", "sharpness=1", "--tracker",
+                                               "model_mass=global"])
+    assert (code, code2, err) == (0, 0, "") and plain.strip() != literal.strip()
+    side = json.loads(Path(literal.strip()).with_suffix(".json").read_text())
+    assert side["tracker"] == {"sharpness": 1.0, "model_mass": "global"}
+    from hulltrack.tools.io.track_file import load_track
+
+    cfg = load_track(Path(literal.strip())).config
+    assert cfg["sharpness"] == 1.0 and cfg["model_mass"] == "global"
+    assert json.loads(Path(plain.strip()).with_suffix(".json").read_text())["tracker"] == {}
+    code, out, err = _run(capsys, base + ["--tracker", "model_mass=nope"])
+    assert code == 2 and out == "" and "model_mass" in err and err.count("\n") == 1
