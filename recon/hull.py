@@ -72,6 +72,7 @@ __all__ = [
     "open3d_camera",
     "open3d_masks",
     "open3d_occupancy",
+    "set_carver_threads",
     "surface_voxels",
     "to_open3d",
     "visual_hull",
@@ -246,6 +247,22 @@ def _mask_list(masks, cameras: Sequence[Camera]) -> list[np.ndarray]:
 
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
+_CARVER_THREADS = 2  # the default of Carver(workers=None); set_carver_threads changes it
+
+
+def set_carver_threads(n: int) -> int:
+    """Set the threads of every Carver built from now on in this process (``workers=None``);
+    the count it replaces.
+
+    A process that is one of several on the machine's cores (a batch worker,
+    tools/batch/cluster.py) sets 1: the carver's threads would otherwise compete with the
+    other processes for the same cores, and its results do not depend on the count.
+    """
+    global _CARVER_THREADS
+    if int(n) < 1:
+        raise ValueError(f"carver thread count must be >= 1, got {n}")
+    before, _CARVER_THREADS = _CARVER_THREADS, int(n)
+    return before
 
 
 def _pool(n: int) -> ThreadPoolExecutor:
@@ -286,7 +303,8 @@ class Carver:
     grid : the voxel grid to carve.
     cell : edge, in voxels, of the cells whose voxels share one pixel rectangle (4).
     block : edge, in cells, of the top-level blocks (4, i.e. 16^3 voxels per block).
-    workers : threads that load the masks and their summed-area tables (2).
+    workers : threads that project the voxels and load the masks and their summed-area
+        tables (None: the process's setting, 2 unless ``set_carver_threads`` changed it).
 
     Notes
     -----
@@ -301,7 +319,7 @@ class Carver:
         grid: Grid,
         cell: int = 4,
         block: int = 4,
-        workers: int = 2,
+        workers: int | None = None,
     ) -> None:
         self.cameras = list(cameras)
         if not self.cameras:
@@ -313,7 +331,7 @@ class Carver:
             raise ValueError("Carver: cell and block must be >= 1")
         self.grid = grid
         self.cell, self.block = int(cell), int(block)
-        self.workers = max(1, int(workers))
+        self.workers = max(1, int(_CARVER_THREADS if workers is None else workers))
         self.stats = _Stats()
         self._build()
 

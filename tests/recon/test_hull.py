@@ -27,6 +27,7 @@ from hulltrack.recon.hull import (
     carve_open3d,
     open3d_camera,
     open3d_masks,
+    set_carver_threads,
     surface_voxels,
     to_open3d,
     visual_hull,
@@ -578,3 +579,19 @@ def test_to_open3d(carver):
     vgc = to_open3d(occ, GRID, colors=colors)
     assert vgc.has_colors() and len(vgc.get_voxels()) == occ.sum()
     assert len(to_open3d(np.zeros(GRID.shape, bool), GRID).get_voxels()) == 0
+
+
+def test_carver_thread_setting_changes_the_default_not_the_hull():
+    rng = np.random.default_rng(3)
+    masks = [_blobs(c, rng) for c in CAMS]
+    want = Carver(CAMS, GRID).carve(masks)
+    before = set_carver_threads(1)
+    try:
+        one = Carver(CAMS, GRID)
+        assert (before, one.workers, Carver(CAMS, GRID, workers=3).workers) == (2, 1, 3)
+        np.testing.assert_array_equal(one.carve(masks), want)
+    finally:
+        set_carver_threads(before)
+    assert Carver(CAMS, GRID).workers == 2
+    with pytest.raises(ValueError):
+        set_carver_threads(0)

@@ -199,3 +199,20 @@ def test_killed_worker_changes_nothing(studio, single, tmp_path):
     assert killed, "no worker was killed: the batch finished first"
     assert result.exit_code == 0, result.errors
     _assert_identical(single, _batch_results(caps, settings), result.summary["captures"])
+
+
+def _pools():
+    """A worker's carver and OpenCV thread counts (run in the worker by ``client.run``)."""
+    import cv2
+
+    from hulltrack.recon.hull import Carver, Grid
+
+    grid = Grid.around((-0.2, -0.2, 0.8), (0.2, 0.2, 1.2), 0.1)
+    return Carver(ring_rig(n=2, size=SIZE), grid).workers, cv2.getNumThreads()
+
+
+def test_workers_run_one_carver_and_one_opencv_thread(client):
+    # the carver's 2 threads and OpenCV's one per core made a worker use 1.26 cores; the
+    # plugin pins both in every worker of every client open_client gives, this process not
+    assert set(client.run(_pools).values()) == {(1, 1)}
+    assert len(client.nthreads()) == 2

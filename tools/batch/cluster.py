@@ -4,8 +4,12 @@ existing scheduler.
 The embedded cluster has one worker process per core with one thread each, and the numeric
 libraries of every worker are pinned to one thread (``PINNED_ENV``, set before the worker
 imports numpy; torch's count is set by each task, ``tasks.TORCH_THREADS``): n workers then
-use n cores, instead of n x cores threads fighting over them. A cluster reached by
-``scheduler`` is configured by whoever started it (docs/scale_out.md).
+use n cores, instead of n x cores threads fighting over them. The libraries whose own thread
+pools are set in the process, not by the environment (OpenCV's, the carver's), are pinned
+by ``threads.PinThreads``, a worker plugin every client of ``open_client`` registers: on the
+embedded cluster and on one reached by ``scheduler`` alike, and on workers that join or
+restart later. The rest of a scheduler's cluster is configured by whoever started it
+(docs/scale_out.md).
 """
 
 from __future__ import annotations
@@ -34,6 +38,13 @@ PINNED_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THRE
 """The thread counts of OpenMP and the BLAS libraries in every embedded worker."""
 
 
+def _pinned(client: Any) -> Any:
+    from hulltrack.tools.batch.threads import PinThreads  # imports distributed
+
+    client.register_plugin(PinThreads())
+    return client
+
+
 def default_workers() -> int:
     """One worker per core this process may run on."""
     try:
@@ -50,13 +61,14 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
     ``scheduler``: the address of a running scheduler (``tcp://host:8786``) to attach to;
     None: start an embedded LocalCluster of ``workers`` (default: one per core) processes on
     127.0.0.1, its dashboard on a free port, closed at the end. ``quiet``: only the cluster's
-    errors are logged (a restarted worker is reported by the batch itself).
+    errors are logged (a restarted worker is reported by the batch itself). Either way its
+    workers get ``PinThreads``.
     """
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         with Client(scheduler) as client:
-            yield client
+            yield _pinned(client)
         return
     n = default_workers() if workers is None else int(workers)
     if n < 1:
@@ -68,7 +80,7 @@ def open_client(scheduler: str | None = None, workers: int | None = None,
                          dashboard_address=":0", env=dict(PINNED_ENV),
                          silence_logs=logging.ERROR if quiet else logging.WARNING) as cluster, \
             Client(cluster) as client:
-        yield client
+        yield _pinned(client)
 
 
 def dashboard_link(client: Any) -> str | None:
