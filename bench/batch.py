@@ -5,7 +5,8 @@ Eight small synthetic captures (procedural gaits, ``--frames`` frames, 4 cameras
 iterations) go through reconstruct, describe, track (M5, ``--particles``) and evaluate:
 
 - ``direct``: the single commands' Python API (tools/pipeline.py) called one capture after
-  the other in this process (one BLAS and torch thread, as the workers have);
+  the other in this process (one BLAS, torch, OpenCV and carver thread, as the workers
+  have: ``PinThreads``);
 - ``batch_1``, ``batch_2``: ``run_batch`` on a LocalCluster of 1 and of 2 worker processes,
   each on its own fresh copy of the captures, the workers warmed up first (their imports
   are reported as ``cluster_start_s``, not counted in the throughput).
@@ -18,7 +19,17 @@ the batch's wall time minus its tasks' own seconds, per task (scheduling, transf
 lock, the cache checks); ``identical``: every hull, feature
 vector, track pose and RMS of both batches equals the direct calls' bit for bit; the peak
 resident memory per worker; the machine's load (the bench shares its cores: the speedup is
-depressed by as much as the other processes take). Last line: one JSON object.
+depressed by as much as the other processes take).
+
+Where a batch's time goes, per run (Linux ``/proc/<pid>/task/<tid>/schedstat``): the CPU
+seconds per capture; each worker's task thread ``on_cpu_s`` (computing),
+``runqueue_s`` (ready but waiting for a core: the other processes on the machine) and
+``idle_s`` (the rest of the wall time: waiting for a task, for the disk, for a lock); the
+worker's other threads' CPU (Dask's event loop) and this process's (the client and the
+scheduler). ``speedup_2_over_1_unloaded_est`` takes ``runqueue_s`` out: 1 worker's
+on-CPU plus idle seconds over the busiest of 2 workers' (CPU time itself still grows a
+little under load; on an idle machine it is close to ``speedup_2_over_1``).
+Last line: one JSON object.
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ from hulltrack.recon.camera import ring_rig
 from hulltrack.tools import pipeline
 from hulltrack.tools.batch import run_batch
 from hulltrack.tools.batch.cluster import open_client
+from hulltrack.tools.batch.threads import PinThreads
 from hulltrack.tools.batch.tasks import resolve_settings
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.features import load_features
@@ -69,6 +81,39 @@ def _warm() -> float:
     import hulltrack.tools.batch.tasks  # noqa: F401
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _sched() -> dict[str, tuple[float, float]] | None:
+    """Every thread of this process: (seconds on a CPU, seconds ready waiting for one)."""
+    out = {}
+    try:
+        tids = os.listdir("/proc/self/task")
+    except FileNotFoundError:  # not Linux
+        return None
+    for t in tids:
+        try:
+            with open(f"/proc/self/task/{t}/schedstat") as f:
+                run, wait = f.read().split()[:2]
+        except (FileNotFoundError, ValueError):
+            continue  # the thread ended
+        out[t] = (int(run) / 1e9, int(wait) / 1e9)
+    return out
+
+
+def _where(before: dict, after: dict, wall: float) -> dict | None:
+    """Each worker's task thread (the one that computed most) on CPU, in the runqueue, idle,
+    and its other threads' CPU, between two ``_sched`` snapshots of every worker."""
+    if any(v is None for v in (*before.values(), *after.values())):
+        return None
+    out = {}
+    for addr, a in after.items():
+        b = before.get(addr, {})
+        d = sorted(((a[t][0] - b.get(t, (0.0, 0.0))[0], a[t][1] - b.get(t, (0.0, 0.0))[1])
+                    for t in a), reverse=True)
+        (run, wait), rest = d[0], d[1:]
+        out[addr] = {"on_cpu_s": run, "runqueue_s": wait, "idle_s": max(0.0, wall - run - wait),
+                     "other_threads_cpu_s": sum(r for r, _ in rest)}
+    return out
 
 
 def _results(caps: list[Path], bank: Path, particles: int) -> dict:
@@ -123,6 +168,7 @@ def main() -> int:
     stage_s = {s: 0.0 for s in STAGES}
     stage_cpu = {s: 0.0 for s in STAGES}
     frames = 0
+    PinThreads().setup(None)  # the workers' OpenCV and carver threads here too
     t0, c0 = time.perf_counter(), time.process_time()
     with torch_threads(1):
         for c in caps:
@@ -156,12 +202,18 @@ def main() -> int:
         with open_client(workers=n) as client:
             imported = client.run(_warm)
             start_s = time.perf_counter() - t
+            before, c0 = client.run(_sched), time.process_time()
             result = run_batch(caps, STAGES, settings, client=client, progress=False,
                                say=lambda *_: None)
+            client_cpu_s = time.process_time() - c0
+            where = _where(before, client.run(_sched), result.summary["seconds"])
         s = result.summary
         task_s = sum(r["seconds"] for r in result.records.values())
         runs[n] = {"wall_s": s["seconds"], "task_s": task_s,
                    "task_cpu_s": sum(r["cpu_s"] for r in result.records.values()),
+                   "cpu_s_per_capture": sum(r["cpu_s"] for r in result.records.values())
+                   / len(caps),
+                   "client_cpu_s": client_cpu_s, "workers": where,
                    "cluster_start_s": start_s,
                    "rss_after_import_mb": max(imported.values()),
                    "captures_per_min": 60.0 * len(caps) / s["seconds"],
@@ -170,6 +222,12 @@ def main() -> int:
         identical = identical and s["failed"] == 0 and _same(reference, _results(caps, bank,
                                                                                args.particles))
     one, two = runs[1], runs[2]
+    unloaded = None
+    if one["workers"] and two["workers"]:
+        def busy(w):
+            return w["on_cpu_s"] + w["idle_s"]
+        unloaded = (max(busy(w) for w in one["workers"].values())
+                    / max(busy(w) for w in two["workers"].values()))
     report = {
         "captures": args.captures, "frames_per_capture": args.frames, "size": list(args.size),
         "cameras": 4, "voxel_m": pipeline.DEFAULT_RECON.voxel, "particles": args.particles,
@@ -177,6 +235,9 @@ def main() -> int:
         "captures_per_min_1": one["captures_per_min"],
         "captures_per_min_2": two["captures_per_min"],
         "speedup_2_over_1": two["captures_per_min"] / one["captures_per_min"],
+        "speedup_2_over_1_unloaded_est": unloaded,
+        "cpu_s_per_capture_1": one["cpu_s_per_capture"],
+        "cpu_s_per_capture_2": two["cpu_s_per_capture"],
         "overhead_pct": 100.0 * (one["wall_s"] - direct_s) / direct_s,
         "overhead_per_task_ms": 1000.0 * (one["wall_s"] - one["task_s"]) / one["tasks"],
         "overhead_cpu_pct": 100.0 * (one["task_cpu_s"] - direct_cpu_s) / direct_cpu_s,
