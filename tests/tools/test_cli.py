@@ -297,3 +297,36 @@ def test_train_opens_every_capture_before_working_on_any(tiny, tmp_path, capsys)
                                    f"jog={missing}", "--out", str(tmp_path / "bank")])
     assert code == 2 and out == "" and ONE_ERROR_LINE.match(err) and str(missing) in err
     assert not (tmp_path / "bank").exists()
+
+
+def test_a_full_disk_names_the_output_being_written(monkeypatch, tmp_path, capsys):
+    # write() on a full disk raises ENOSPC naming no file: the error line names the output
+    import errno
+    import os
+
+    import numpy as np
+
+    from hulltrack.tools.io.atomic import atomic_dir, save_npz
+    from hulltrack.tools.io.errors import one_line
+
+    def full(file, **arrays):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez_compressed", full)
+    out = tmp_path / "derived" / "hulls.npz"
+    out.parent.mkdir()
+
+    def body(args):
+        save_npz(out, body=np.zeros(3))
+    monkeypatch.setitem(commands.COMMANDS, "evaluate", body)
+    code, _, err = _run(capsys, ["evaluate", "t.npz"])
+    assert code == 2 and ONE_ERROR_LINE.match(err)
+    assert f"error: {out}: No space left on device" in err
+    assert list(out.parent.iterdir()) == []
+    if os.path.exists("/dev/full"):  # a real ENOSPC: a buffered write, flushed
+        with pytest.raises(OSError) as exc, atomic_dir(tmp_path / "bank"), \
+                open("/dev/full", "wb") as dev:
+            dev.write(b"x")
+            dev.flush()
+        assert one_line(exc.value) == f"{tmp_path / 'bank'}: No space left on device"
+        assert not (tmp_path / "bank").exists()

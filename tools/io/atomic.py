@@ -9,6 +9,9 @@ old one or the complete new one, never a half-written file:
   ``cv2.imwrite``) writing the right format;
 - the data flushed and fsync'ed before the rename, the folder fsync'ed after it;
 - the temp file or folder removed in ``finally`` when anything fails (also on Ctrl-C);
+- an ``OSError`` of the write that names no file (a full disk's ENOSPC from ``write()``)
+  or only the temp name is given the target's path, so the CLI's one error line
+  (``errors.one_line``) says which output could not be written;
 - ``sweep_stale`` removes the temp names left by a killed process (SIGKILL skips ``finally``).
 """
 
@@ -60,6 +63,26 @@ def _fsync_dir(folder: Path) -> None:
             os.close(fd)
 
 
+@contextlib.contextmanager
+def _naming(path: Path, tmp: Path) -> Iterator[None]:
+    """Within the block, an ``OSError`` of a system call (it has an errno) names ``path``
+    where it named no file (``write()`` on a full disk raises ENOSPC without one) or the
+    temp ``tmp`` (or a file inside the temp folder: the same name inside ``path``)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno is not None:
+            name = None if exc.filename is None else os.fspath(exc.filename)
+            inside = os.fspath(tmp) + os.sep
+            if name is None or name == os.fspath(tmp):
+                exc.filename = os.fspath(path)
+            elif name.startswith(inside):
+                exc.filename = os.path.join(os.fspath(path), name[len(inside):])
+            if exc.filename2 is not None and os.fspath(exc.filename2) == exc.filename:
+                exc.filename2 = None  # os.replace(tmp, path) would read "path -> path"
+        raise
+
+
 def _fsync_file(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -79,12 +102,13 @@ def atomic_path(path: str | Path, *, fsync: bool = True) -> Iterator[Path]:
     path = Path(path)
     tmp = temp_name(path)
     try:
-        yield tmp
-        if not tmp.exists():
-            raise OSError(f"{path}: the writer produced no file")
-        if fsync:
-            _fsync_file(tmp)
-        os.replace(tmp, path)
+        with _naming(path, tmp):
+            yield tmp
+            if not tmp.exists():
+                raise OSError(f"{path}: the writer produced no file")
+            if fsync:
+                _fsync_file(tmp)
+            os.replace(tmp, path)
         if fsync:
             _fsync_dir(path.parent)
     finally:
@@ -139,9 +163,11 @@ def atomic_dir(path: str | Path, *, replace: bool = False) -> Iterator[Path]:
     if path.exists() and any(path.iterdir()) and not replace:
         raise FileExistsError(f"{path}: already exists and is not empty")
     tmp = temp_name(path)
-    tmp.mkdir()
+    with _naming(path, tmp):
+        tmp.mkdir()
     try:
-        yield tmp
+        with _naming(path, tmp):
+            yield tmp
         if path.exists():
             old = temp_name(path)
             os.replace(path, old)
