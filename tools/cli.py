@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "per-pixel median); every camera or none")
     p.add_argument("--units", choices=tuple(UNITS), help="the calibration's length units "
                    "(default: detected from the camera distances)")
-    p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up=-z "
+    p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up -z "
                    "(default: detected from the cameras' mean up vector)")
     p.add_argument("--scale", type=positive_float, default=1.0,
                    help="an extra factor on the calibration's lengths (the board check "
@@ -518,8 +518,37 @@ def guarded(command: str, body: Callable[[], int], debug: bool = False) -> int:
         return 1
 
 
+def join_dash_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``argv`` with ``--up -z`` written ``--up=-z``.
+
+    argparse reads a word that starts with '-' (and is no negative number) as an option, so
+    ``--up -z`` would leave ``--up`` without its value. For every option with a choice that
+    starts with '-' (``import --up``: +z, -z, +y, -y), such a choice right after it is joined
+    to it; nothing after ``--`` is touched.
+    """
+    dashed: dict[str, set[str]] = {}
+    for p in (parser, *subcommands(parser).values()):
+        for a in p._actions:
+            values = {c for c in (a.choices or ()) if isinstance(c, str) and c.startswith("-")}
+            for option in a.option_strings if values else ():
+                dashed.setdefault(option, set()).update(values)
+    out, i = [], 0
+    while i < len(argv):
+        word = argv[i]
+        if word == "--":
+            return out + argv[i:]
+        if word in dashed and i + 1 < len(argv) and argv[i + 1] in dashed[word]:
+            out.append(f"{word}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(word)
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = join_dash_values(parser, sys.argv[1:] if argv is None else list(argv))
     args = parser.parse_args(argv)
     verbosity = args.verbose - args.quiet
     logs.configure(verbosity)

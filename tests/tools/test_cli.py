@@ -330,3 +330,22 @@ def test_a_full_disk_names_the_output_being_written(monkeypatch, tmp_path, capsy
             dev.flush()
         assert one_line(exc.value) == f"{tmp_path / 'bank'}: No space left on device"
         assert not (tmp_path / "bank").exists()
+
+
+def test_up_takes_a_value_that_starts_with_a_dash(monkeypatch, capsys):
+    # argparse alone reads "-z" as an option and leaves --up without its value
+    from hulltrack.tools.cli import join_dash_values
+
+    seen = []
+    monkeypatch.setitem(commands.COMMANDS, "import", lambda args: seen.append(args.up) or 0)
+    base = ["import", "--calibration", "c.xml", "--video", "cam0=v.avi", "--out", "o"]
+    for up in ("-z", "+y", "-y"):
+        assert _run(capsys, [*base, "--up", up])[0] == 0
+    assert _run(capsys, [*base, "--up=-z"])[0] == 0
+    assert seen == ["-z", "+y", "-y", "-z"]
+    parser = build_parser()
+    assert join_dash_values(parser, ["import", "--up", "-z", "--", "--up", "-z"]) == \
+        ["import", "--up=-z", "--", "--up", "-z"]
+    assert join_dash_values(parser, ["import", "--up", "-x"]) == ["import", "--up", "-x"]
+    err = _usage_error(capsys, [*base, "--up", "-x"])
+    assert len(err.splitlines()) == 1 and "--up" in err
