@@ -201,6 +201,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _track_again(track: Path) -> str:
+    """The command that makes ``track`` again with its world motion: from its sidecar (the
+    capture, bank, method, particles and seed it was made with) when that reads, else with
+    placeholders."""
+    import shlex
+
+    from hulltrack.tools.io.jsonio import read_json
+
+    try:
+        meta = read_json(track.with_suffix(".json"), "track sidecar")
+    except (OSError, ValueError):
+        meta = None
+    if not isinstance(meta, dict) or not {"capture", "bank"} <= meta.keys():
+        return f"hulltrack track CAPTURE --bank BANK --out {shlex.quote(str(track))}"
+    words = ["hulltrack", "track", str(meta["capture"]), "--bank", str(meta["bank"])]
+    for key in ("method", "particles", "seed"):
+        if meta.get(key) is not None:
+            words += [f"--{key}", str(meta[key])]
+    return shlex.join([*words, "--out", str(track)])
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     # issue 12 §4: a track's world motion through tools/io/motion_export.py
     from hulltrack.tools.io.motion_export import EXPORT_FORMATS, export_motion
@@ -212,8 +233,9 @@ def cmd_export(args: argparse.Namespace) -> int:
                          "suffix does not say")
     result, world = load_track(args.track), load_world(args.track)
     if world is None:
-        raise UserError(f"{args.track}: the track has no world motion (written before it "
-                         "was stored); run hulltrack track again")
+        raise UserError(f"{args.track}: a version-1 track, without the world motion (root, "
+                         "heading, skeleton) that export needs; make it again: "
+                         f"{_track_again(args.track)}")
     export_motion(fmt, args.out, world, result.poses,
                   meta={"track": str(args.track), "method": result.method})
     log.info("wrote %s: %d frames at %g fps, %s, skeleton from the %s", args.out,

@@ -83,4 +83,32 @@ def test_track_with_mocap_keeps_the_mocap_skeleton_and_an_old_track_refuses_expo
     assert load_world(tmp_path / "old.npz") is None
     capsys.readouterr()
     assert main(["export", str(tmp_path / "old.npz"), "--out", str(tmp_path / "o.csv")]) == 2
-    assert "no world motion" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "version-1 track" in err[0] and "world motion" in err[0]
+    assert f"hulltrack track CAPTURE --bank BANK --out {tmp_path / 'old.npz'}" in err[0]
+
+
+def test_export_of_a_version_1_track_says_the_command_that_makes_it_again(
+        studio, tmp_path, capsys):
+    import shlex
+    import shutil
+
+    from hulltrack.tools.io.track_file import save_track
+
+    made = tmp_path / "t.npz"
+    assert main(["track", str(studio / "test"), "--bank", str(studio / "bank"),
+                 "--method", "M3", "--particles", "40", "--seed", "3", "--out", str(made)]) == 0
+    old = tmp_path / "old" / "t.npz"
+    old.parent.mkdir()
+    save_track(load_track(made), old)  # no world entries: version 1
+    shutil.copy(made.with_suffix(".json"), old.with_suffix(".json"))
+    capsys.readouterr()
+    assert main(["export", str(old), "--out", str(tmp_path / "o.csv")]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    command = line.split("make it again: ", 1)[1]
+    words = shlex.split(command)
+    assert words[:2] == ["hulltrack", "track"] and words[-2:] == ["--out", str(old)]
+    assert main(words[1:]) == 0  # the command it gives does make it again
+    assert load_world(old) is not None
+    np.testing.assert_array_equal(load_track(old).poses, load_track(made).poses)
+    assert main(["export", str(old), "--out", str(tmp_path / "o.csv")]) == 0
