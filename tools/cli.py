@@ -221,6 +221,15 @@ def _command(sub, name: str, summary: str) -> argparse.ArgumentParser:
                           formatter_class=HelpFormatter)
 
 
+def _scheduler_arg(p: argparse.ArgumentParser, local: str) -> None:
+    """``--scheduler ADDRESS``: a command's Dask graph on a running cluster instead of an
+    embedded LocalCluster of ``local`` worker processes (``tools/batch/cluster.py``)."""
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="attach to a running Dask scheduler (tcp://host:8786) instead of "
+                        f"starting a LocalCluster ({local} is then not used; the paths must "
+                        "be on storage every worker sees: docs/scale_out.md)")
+
+
 def _recon_args(p: argparse.ArgumentParser, of_bank: bool = False) -> None:
     """The reconstruction settings; ``of_bank``: for a command that uses the bank's own (the
     options then default to None, and a value given must equal the bank's)."""
@@ -452,9 +461,7 @@ def build_parser() -> argparse.ArgumentParser:
     _recon_args(p, of_bank=True)
     p.add_argument("--skip-bad-frames", action="store_true",
                    help="reconstruct and describe: skip unreadable frames")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="attach to a running Dask scheduler (tcp://host:8786) instead of "
-                        "starting a LocalCluster")
+    _scheduler_arg(p, "--workers")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--out", type=Path, default=Path("batch_out"), metavar="DIR",
@@ -472,6 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training protocol: the paper's, leave-one-subject-out, or both")
     p.add_argument("--jobs", type=positive_int, default=2,
                    help="worker processes (the time budget assumes 2 cores)")
+    _scheduler_arg(p, "--jobs")
 
     p = _command(sub, "demo", "the whole pipeline on the built-in procedural studio")
     p.add_argument("--out", type=Path, default=Path("demo_out"), metavar="DIR",

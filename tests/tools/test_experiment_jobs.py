@@ -70,3 +70,48 @@ def test_same_tables_whatever_the_number_of_workers(shared_data, tmp_path, monke
     for key in ("tables", "selection", "per_sequence", "reference", "budget"):
         assert one.get(key) == two.get(key), key
     assert one["tables"]["volume"]  # something was tracked
+
+
+def test_jobs_run_on_the_cluster_of_a_scheduler_address():
+    # experiment --scheduler: the same Workers, attached through open_client as batch is
+    from hulltrack.tools.batch.cluster import open_client
+
+    with open_client(workers=1) as client:
+        address = client.scheduler_info()["address"]
+        with Workers(1, scheduler=address) as w:
+            assert w.parallel
+            a = w.submit(_slow_square, 3)
+            assert w.gather([w.submit(_slow_square, 4, after=[a]), a]) == [16, 9]
+            with pytest.raises(ZeroDivisionError):
+                w.map(divmod, [(1, 0)])
+
+
+def test_experiment_scheduler_option_reaches_the_run(monkeypatch, tmp_path):
+    from hulltrack.tools import commands
+    from hulltrack.tools.cli import main
+
+    seen = {}
+    monkeypatch.setattr(commands, "run_experiment", lambda **kw: seen.update(kw))
+    assert main(["experiment", "--quick", "--out", str(tmp_path), "--scheduler",
+                 "tcp://head:8786"]) == 0
+    assert seen["scheduler"] == "tcp://head:8786" and seen["jobs"] == 2
+    assert main(["experiment", "--quick", "--out", str(tmp_path)]) == 0
+    assert seen["scheduler"] is None
+
+
+def test_run_experiment_hands_the_scheduler_to_its_workers(shared_data, tmp_path, monkeypatch):
+    made = []
+
+    class Stop(Exception):
+        pass
+
+    def workers(jobs, scheduler=None):
+        made.append((jobs, scheduler))
+        raise Stop
+
+    monkeypatch.setattr(experiment_run, "Workers", workers)
+    with pytest.raises(Stop):
+        experiment_run.run_experiment(shared_data, tmp_path / "out", quick=True, sets=[2],
+                                      progress=False, protocol="paper", jobs=2,
+                                      scheduler="tcp://head:8786")
+    assert made == [(2, "tcp://head:8786")]

@@ -427,7 +427,8 @@ def protocols_of(name: str) -> tuple[str, ...]:
 
 
 def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | None = None,
-                   progress: bool = True, protocol: str = "both", jobs: int = 1) -> dict:
+                   progress: bool = True, protocol: str = "both", jobs: int = 1,
+                   scheduler: str | None = None) -> dict:
     """Run the experiment (``sets.toml``) and write tables.md, tables.json, figure14.*,
     budget.png.
 
@@ -441,6 +442,10 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
         (``protocols.PROTOCOLS``); Tables 1 and 2 are the paper protocol's when it runs
     jobs : worker processes of the Dask graph of each set's steps (``jobs``; 1: in this process);
         the results do not depend on it; with more than one, no progress bars
+    scheduler : the address of a running Dask scheduler (``tcp://host:8786``) whose workers
+        run the steps instead (``jobs`` is then not used), as ``hulltrack batch
+        --scheduler`` does (``tools/batch/cluster.py: open_client``); ``data`` and ``out``
+        must then be on storage every worker sees (docs/scale_out.md)
 
     Returns
     -------
@@ -450,6 +455,8 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     spec = load_spec()
     data = DEFAULT_DATA if data is None else Path(data)
     out = Path(out)
+    if scheduler is not None:  # a worker on another machine does not share our cwd
+        data, out = data.resolve(), out.resolve()
     protocols = protocols_of(protocol)
     if "loso" in protocols and spec.loso is None:
         raise UserError(f"{spec.path}: the loso protocol needs a [loso] table")
@@ -464,11 +471,12 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     if missing:
         raise FileNotFoundError(f"{data}: missing data file(s): {', '.join(map(str, missing))}")
     settings = spec.settings_for(quick)
-    workers = Workers(jobs)
+    workers = Workers(jobs, scheduler)
     ctx = _Ctx(settings, ReconSettings(), spec.studio, progress and not workers.parallel)
     run = _Run(spec, ctx, MotionSource(data, spec), out, protocols, loso, workers)
     meta = {"date": now(), "machine": machine_info(), "quick": bool(quick),
             "sets": chosen, "protocols": list(protocols), "jobs": workers.jobs,
+            "scheduler": scheduler,
             "settings": asdict(settings) | {"voxel_m": ctx.recon.voxel,
                                             "cameras": spec.studio.cameras,
                                             "placement": spec.studio.placement,
