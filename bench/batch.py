@@ -8,8 +8,12 @@ iterations) go through reconstruct, describe, track (M5, ``--particles``) and ev
   the other in this process (one BLAS, torch, OpenCV and carver thread, as the workers
   have: ``PinThreads``);
 - ``batch_1``, ``batch_2``: ``run_batch`` on a LocalCluster of 1 and of 2 worker processes,
-  each on its own fresh copy of the captures, the workers warmed up first (their imports
-  are reported as ``cluster_start_s``, not counted in the throughput).
+  each on its own fresh copy of the captures, the workers warmed up first (reported as
+  ``cluster_start_s``, not counted in the throughput): their imports, then one
+  reconstruction of a throwaway copy of a capture each, because the first carving in a
+  process page-faults its heap in (~200,000 minor faults, ~0.5 CPU-s, once per worker:
+  measured; the direct calls run in a process whose heap the training grew already), a
+  cost of a worker's start that eight small captures would otherwise count as throughput.
 
 Reported: captures per minute with 1 and 2 workers and their ratio; ``overhead_pct``: the
 1-worker batch's wall time over the direct calls' (both one process computing one stage at
@@ -74,12 +78,19 @@ def _synth(out: Path, action: str, body: str, frames: int, size, seed: int) -> P
     return out
 
 
-def _warm() -> float:
-    """Import the stages in a worker (torch, Open3D: seconds, once); its resident MB then."""
+def _warm(capture: str, settings) -> float:
+    """Import the stages in a worker (torch, Open3D: seconds, once) and reconstruct a copy of
+    ``capture`` of its own (the heap's first growth, once); its resident MB then."""
     import resource
 
-    import hulltrack.tools.batch.tasks  # noqa: F401
+    from hulltrack.tools.batch.tasks import run_task
 
+    scratch = Path(tempfile.mkdtemp(prefix="warm_"))
+    try:
+        shutil.copytree(capture, scratch / "cap")
+        run_task("reconstruct", str(scratch / "cap"), settings)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -200,7 +211,7 @@ def main() -> int:
         caps = copy(f"batch{n}")
         t = time.perf_counter()
         with open_client(workers=n) as client:
-            imported = client.run(_warm)
+            imported = client.run(_warm, str(pristine[0]), settings)
             start_s = time.perf_counter() - t
             before, c0 = client.run(_sched), time.process_time()
             result = run_batch(caps, STAGES, settings, client=client, progress=False,
@@ -215,7 +226,7 @@ def main() -> int:
                    / len(caps),
                    "client_cpu_s": client_cpu_s, "workers": where,
                    "cluster_start_s": start_s,
-                   "rss_after_import_mb": max(imported.values()),
+                   "rss_after_warm_up_mb": max(imported.values()),
                    "captures_per_min": 60.0 * len(caps) / s["seconds"],
                    "failed": s["failed"], "peak_rss_mb_per_worker": s["peak_rss_mb_per_worker"],
                    "tasks": len(result.records)}
