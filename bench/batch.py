@@ -58,8 +58,8 @@ from hulltrack.recon.camera import ring_rig
 from hulltrack.tools import pipeline
 from hulltrack.tools.batch import run_batch
 from hulltrack.tools.batch.cluster import open_client
-from hulltrack.tools.batch.threads import PinThreads
 from hulltrack.tools.batch.tasks import resolve_settings
+from hulltrack.tools.batch.threads import PinThreads
 from hulltrack.tools.io.capture import Capture
 from hulltrack.tools.io.features import load_features
 from hulltrack.tools.io.hulls import load_hulls
