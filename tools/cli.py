@@ -257,6 +257,15 @@ def _command(sub, name: str, summary: str) -> argparse.ArgumentParser:
                           formatter_class=HelpFormatter)
 
 
+def _scheduler_arg(p: argparse.ArgumentParser, local: str) -> None:
+    """``--scheduler ADDRESS``: a command's Dask graph on a running cluster instead of an
+    embedded LocalCluster of ``local`` worker processes (``tools/batch/cluster.py``)."""
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="attach to a running Dask scheduler (tcp://host:8786) instead of "
+                        f"starting a LocalCluster ({local} is then not used; the paths must "
+                        "be on storage every worker sees: docs/scale_out.md)")
+
+
 def _recon_args(p: argparse.ArgumentParser, of_bank: bool = False) -> None:
     """The reconstruction settings; ``of_bank``: for a command that uses the bank's own (the
     options then default to None, and a value given must equal the bank's)."""
@@ -362,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "per-pixel median); every camera or none")
     p.add_argument("--units", choices=tuple(UNITS), help="the calibration's length units "
                    "(default: detected from the camera distances)")
-    p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up=-z "
+    p.add_argument("--up", choices=tuple(UPS), help="the calibration's up axis, e.g. --up -z "
                    "(default: detected from the cameras' mean up vector)")
     p.add_argument("--scale", type=positive_float, default=1.0,
                    help="an extra factor on the calibration's lengths (the board check "
@@ -493,9 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
     _recon_args(p, of_bank=True)
     p.add_argument("--skip-bad-frames", action="store_true",
                    help="reconstruct and describe: skip unreadable frames")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="attach to a running Dask scheduler (tcp://host:8786) instead of "
-                        "starting a LocalCluster")
+    _scheduler_arg(p, "--workers")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="LocalCluster worker processes (default: one per core)")
     p.add_argument("--out", type=Path, default=Path("batch_out"), metavar="DIR",
@@ -513,6 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training protocol: the paper's, leave-one-subject-out, or both")
     p.add_argument("--jobs", type=positive_int, default=2,
                    help="worker processes (the time budget assumes 2 cores)")
+    _scheduler_arg(p, "--jobs")
 
     p = _command(sub, "demo", "the whole pipeline on the built-in procedural studio")
     p.add_argument("--out", type=Path, default=Path("demo_out"), metavar="DIR",
@@ -559,8 +567,37 @@ def guarded(command: str, body: Callable[[], int], debug: bool = False) -> int:
         return 1
 
 
+def join_dash_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``argv`` with ``--up -z`` written ``--up=-z``.
+
+    argparse reads a word that starts with '-' (and is no negative number) as an option, so
+    ``--up -z`` would leave ``--up`` without its value. For every option with a choice that
+    starts with '-' (``import --up``: +z, -z, +y, -y), such a choice right after it is joined
+    to it; nothing after ``--`` is touched.
+    """
+    dashed: dict[str, set[str]] = {}
+    for p in (parser, *subcommands(parser).values()):
+        for a in p._actions:
+            values = {c for c in (a.choices or ()) if isinstance(c, str) and c.startswith("-")}
+            for option in a.option_strings if values else ():
+                dashed.setdefault(option, set()).update(values)
+    out, i = [], 0
+    while i < len(argv):
+        word = argv[i]
+        if word == "--":
+            return out + argv[i:]
+        if word in dashed and i + 1 < len(argv) and argv[i + 1] in dashed[word]:
+            out.append(f"{word}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(word)
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = join_dash_values(parser, sys.argv[1:] if argv is None else list(argv))
     args = parser.parse_args(argv)
     verbosity = args.verbose - args.quiet
     logs.configure(verbosity)

@@ -321,3 +321,55 @@ def test_tracker_settings_reach_the_track_and_its_sidecar(tiny, tmp_path, capsys
     assert json.loads(Path(plain.strip()).with_suffix(".json").read_text())["tracker"] == {}
     code, out, err = _run(capsys, base + ["--tracker", "model_mass=nope"])
     assert code == 2 and out == "" and "model_mass" in err and err.count("\n") == 1
+
+
+def test_a_full_disk_names_the_output_being_written(monkeypatch, tmp_path, capsys):
+    # write() on a full disk raises ENOSPC naming no file: the error line names the output
+    import errno
+    import os
+
+    import numpy as np
+
+    from hulltrack.tools.io.atomic import atomic_dir, save_npz
+    from hulltrack.tools.io.errors import one_line
+
+    def full(file, **arrays):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(np, "savez_compressed", full)
+    out = tmp_path / "derived" / "hulls.npz"
+    out.parent.mkdir()
+
+    def body(args):
+        save_npz(out, body=np.zeros(3))
+    monkeypatch.setitem(commands.COMMANDS, "evaluate", body)
+    code, _, err = _run(capsys, ["evaluate", "t.npz"])
+    assert code == 2 and ONE_ERROR_LINE.match(err)
+    assert f"error: {out}: No space left on device" in err
+    assert list(out.parent.iterdir()) == []
+    if os.path.exists("/dev/full"):  # a real ENOSPC: a buffered write, flushed
+        with pytest.raises(OSError) as exc, atomic_dir(tmp_path / "bank"), \
+                open("/dev/full", "wb") as dev:
+            dev.write(b"x")
+            dev.flush()
+        assert one_line(exc.value) == f"{tmp_path / 'bank'}: No space left on device"
+        assert not (tmp_path / "bank").exists()
+
+
+def test_up_takes_a_value_that_starts_with_a_dash(monkeypatch, capsys):
+    # argparse alone reads "-z" as an option and leaves --up without its value
+    from hulltrack.tools.cli import join_dash_values
+
+    seen = []
+    monkeypatch.setitem(commands.COMMANDS, "import", lambda args: seen.append(args.up) or 0)
+    base = ["import", "--calibration", "c.xml", "--video", "cam0=v.avi", "--out", "o"]
+    for up in ("-z", "+y", "-y"):
+        assert _run(capsys, [*base, "--up", up])[0] == 0
+    assert _run(capsys, [*base, "--up=-z"])[0] == 0
+    assert seen == ["-z", "+y", "-y", "-z"]
+    parser = build_parser()
+    assert join_dash_values(parser, ["import", "--up", "-z", "--", "--up", "-z"]) == \
+        ["import", "--up=-z", "--", "--up", "-z"]
+    assert join_dash_values(parser, ["import", "--up", "-x"]) == ["import", "--up", "-x"]
+    err = _usage_error(capsys, [*base, "--up", "-x"])
+    assert len(err.splitlines()) == 1 and "--up" in err
