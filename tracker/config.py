@@ -115,8 +115,10 @@ class TrackerConfig:
         treadmill); "track": the heading is tracked through the volume descriptor's azimuth
         bins (``tracker.heading``), for a subject who faces any way, walks a curve or turns;
         needs volume features.
-    heading_window : "track": candidate headings either side of the last frame's, in azimuth
-        divisions of 10 degrees.
+    heading_window : "track": the largest turn a frame, in azimuth divisions of 10 degrees:
+        the particles' candidate headings either side of the predicted one.
+    heading_jump : "track": the heading filter's probability a frame that the heading is
+        anywhere (``tracker.heading``): how a front/back mirrored heading is left.
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -143,6 +145,7 @@ class TrackerConfig:
     action_label: str = "pose"
     heading: str = "fixed"
     heading_window: int = 2
+    heading_jump: float = 1e-3
     switch_rate: float = 0.2
     min_share: float = 0.2
     dtype: str = "float32"

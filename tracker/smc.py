@@ -117,7 +117,8 @@ class MultiModelFilter:
         self.feature_dim = self.ssm.feature_dim
         self.P = self.config.n_particles
         self.heading = (HeadingSearch(bank.normalize, self.feature_dim,
-                                      self.config.heading_window)
+                                      self.config.heading_window, self.config.heading_jump,
+                                      w_v=self.config.w_v, w_o=self.config.w_o)
                         if self.config.heading == "track" else None)
         self.oracle = None if oracle is None else np.asarray(oracle, dtype=np.int64)
         if self.oracle is not None and np.any(self.oracle >= self.M):
@@ -188,15 +189,24 @@ class MultiModelFilter:
             x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng, counts=counts)
             if ssm.portals and held is None:
                 x, mid = ssm.portal_moves(x, mid, rng, f)
-        logc = ssm.log_weight(x, mid, f)
+        logc = self._log_weight(x, mid, f)
         if not np.isfinite(logc).any():
             if switch is not None:
                 switch.forget()
             x, mid = ssm.spread(self.P, rng)
-            return x, mid, ssm.log_weight(x, mid, f), True
+            return x, mid, self._log_weight(x, mid, f), True
         if switch is not None and switch.applies(mid):
             x, mid, logc = switch(ssm, rng, x, mid, logc, f)
+            if self.heading is not None:  # the heading's scores of the switched particles
+                logc = self._log_weight(x, mid, f)
         return x, mid, logc, False
+
+    def _log_weight(self, x: torch.Tensor, mid: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Step 3; with a tracked heading the heading filter's (``tracker.heading``), which
+        keeps every particle's scores of all turns for the heading update."""
+        if self.heading is not None and f.ndim == 2:
+            return self.heading.log_weight(self.models, self.ssm.bounds(mid), x)
+        return self.ssm.log_weight(x, mid, f)
 
     def _mixture_pose(self, sel: int, pose: np.ndarray, share: np.ndarray, x: torch.Tensor,
                       mid: np.ndarray, logc: np.ndarray) -> np.ndarray:
@@ -238,13 +248,11 @@ class MultiModelFilter:
         else:  # no evidence: hold the previous estimate
             pose, xbar = self.last_pose, self.last_latent
         heading = self.last_heading
-        if self.heading is not None:
-            if respread:
-                self.heading.reset()
+        if self.heading is not None:  # a re-spread keeps the heading belief (tracker.heading)
             if evidence and f is not None and f.ndim == 2:
-                k = self.ssm.bounds(mid)
-                heading = self.heading.update(self.models[sel].obs, x[k[sel]:k[sel + 1]], f,
-                                              self.config.w_v, self.config.w_o)
+                heading = self.heading.update(logc)
+            else:
+                heading = self.heading.coast()
         self.last_heading = heading
         switched = self.selected >= 0 and sel != self.selected
         self.logw_next = self.policies.next_log_weights(logc, mid, sel, evidence)
@@ -300,11 +308,14 @@ def track(
         raise ValueError(f"oracle has {len(oracle)} frames, the features {len(F)}")
     flt = MultiModelFilter(bank, method, config, seed, oracle=oracle)
     ok = np.array([observation_ok(row) for row in F])
-    Fn = np.zeros_like(F)
-    if ok.any():
-        Fn[ok] = np.asarray(bank.normalize(F[ok]), dtype=np.float64)
-    if Fn.shape[1] != flt.feature_dim:
-        raise ValueError(f"features have {Fn.shape[1]} values per frame after normalization, the "
+    Fn = None  # with a tracked heading only the turned candidates are normalized, per frame
+    if flt.heading is None:
+        Fn = np.zeros_like(F)
+        if ok.any():
+            Fn[ok] = np.asarray(bank.normalize(F[ok]), dtype=np.float64)
+    width = F.shape[1] if Fn is None else Fn.shape[1]
+    if width != flt.feature_dim:
+        raise ValueError(f"features have {width} values per frame after normalization, the "
                          f"bank's models predict {flt.feature_dim}")
     T = len(F)
     kept = [EstimateCollector(T, flt.M, flt.d)]
@@ -315,7 +326,7 @@ def track(
         for t in range(T):
             if not ok[t]:
                 e = flt.step(None)
-            elif flt.heading is not None:  # the frame turned by each candidate heading
+            elif Fn is None:  # the frame turned by each candidate heading
                 e = flt.step(flt.heading.candidates(F[t]))
             else:
                 e = flt.step(Fn[t])

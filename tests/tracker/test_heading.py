@@ -4,13 +4,14 @@ shifts, and a turned subject tracked as well as an unturned one, with its headin
 from __future__ import annotations
 
 import numpy as np
+import torch
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hulltrack.descriptors.volume import N_AZIMUTH, VOLUME_DIM, azimuth_shifts, descriptor_images
 from hulltrack.tracker import TrackerConfig
-from hulltrack.tracker.heading import HeadingSearch
+from hulltrack.tracker.heading import HeadingSearch, turn_kernel
 from hulltrack.tracker.smc import track
 from tests.tracker.fakes import fake_bank, fake_sequence
 
@@ -70,3 +71,108 @@ def test_a_turning_subject_is_followed(volume_fake):
     plain = track(bank, F, "M5", TrackerConfig(n_particles=150, heading="track"), seed=2)
     rms = lambda p: float(np.sqrt(np.mean((p - poses) ** 2)))
     assert rms(r.poses) <= 1.1 * rms(plain.poses) + 1e-6
+
+
+def _turned(F, shifts):
+    return np.stack([azimuth_shifts(f, [s])[0] for f, s in zip(F, shifts)])
+
+
+def _heading_err(heading, shifts):
+    return np.abs((heading - np.asarray(shifts) * 360.0 / N_AZIMUTH + 180.0) % 360.0 - 180.0)
+
+
+def test_a_heading_led_astray_comes_back(volume_fake):
+    """CMU 09_12 at world placement: the cut hull of frames 135-157 leads the heading off by
+    a few degrees a frame until it is 180 degrees out, and the true heading is back once the
+    hull is whole. The observations here drift 10 degrees a frame (inside the window) to 180
+    over frames 20-37, then are the truth again: the heading must follow the evidence back
+    (a window around the last heading never looks 180 degrees away)."""
+    bank, F, _, poses = volume_fake
+    shifts = np.zeros(len(F), dtype=int)
+    shifts[20:38] = np.arange(1, 19)
+    r = track(bank, _turned(F, shifts), "M5", TrackerConfig(n_particles=150, heading="track"),
+              seed=3)
+    err = _heading_err(r.heading, shifts)
+    assert np.all(err[:20] < 5.0), err[:20]
+    assert np.all(err[45:] < 5.0), err[45:]  # back within a few frames of the truth's return
+    plain = track(bank, F, "M5", TrackerConfig(n_particles=150, heading="track"), seed=3)
+    tail = lambda p: float(np.sqrt(np.mean((p[45:] - poses[45:]) ** 2)))
+    assert tail(r.poses) <= 1.1 * tail(plain.poses) + 1e-6
+
+
+@pytest.mark.parametrize("jump", [1e-3, 1e-2])
+def test_a_mirrored_start_is_left(volume_fake, jump):
+    """The first frames are seen from the back (a front/back mirror chosen by the first
+    frame's search of all 36 turns, as CMU 07_01 at treadmill placement did before the
+    heading filter: 173 degrees off on every frame): the heading turns to the truth."""
+    bank, F, _, _ = volume_fake
+    shifts = np.where(np.arange(len(F)) < 5, N_AZIMUTH // 2, 0)
+    cfg = TrackerConfig(n_particles=150, heading="track", heading_jump=jump)
+    r = track(bank, _turned(F, shifts), "M5", cfg, seed=4)
+    err = _heading_err(r.heading, shifts)
+    assert np.all(err[:5] < 5.0) and np.all(err[12:] < 5.0), err
+
+
+def test_frames_without_evidence_keep_the_heading(volume_fake):
+    """A re-spread (empty hull) keeps the heading belief: the held heading is reported and
+    the track goes on at the true heading (no new search of all 36 turns, which could land
+    on the mirror)."""
+    bank, F, _, _ = volume_fake
+    turned = _turned(F, np.full(len(F), 7))
+    turned[25:29] = 0.0  # no evidence
+    r = track(bank, turned, "M5", TrackerConfig(n_particles=150, heading="track"), seed=5)
+    assert r.respread[25:29].all()
+    err = _heading_err(r.heading, np.full(len(F), 7))
+    assert np.all(np.isfinite(r.heading)) and np.all(err < 5.0), err
+    np.testing.assert_allclose(r.heading[25:29], r.heading[24])
+
+
+def test_turn_kernel_is_a_distribution():
+    for window, jump in [(0, 0.0), (2, 1e-3), (5, 0.3)]:
+        k = np.exp(turn_kernel(window, jump))
+        assert k.shape == (N_AZIMUTH,) and np.isclose(k.sum(), 1.0)
+        np.testing.assert_allclose(k[1:], k[1:][::-1])  # a turn either way alike
+        assert np.all(k[: window + 1] > k[window + 1:].max(initial=0.0) + 1e-12 - jump)
+
+
+class _CountingModel:
+    """A model whose Eq. 1 scores are given (P, S) and counts its calls."""
+
+    def __init__(self, L):
+        self.L, self.calls = L, 0
+        self.obs = self
+
+    def log_c_candidates(self, x, f, w_v, w_o):
+        self.calls += 1
+        return self.L[: len(x)]
+
+
+def test_the_heading_update_reuses_the_particles_scores():
+    """One evaluation of Eq. 1 per model and frame serves the particles' weights and the
+    heading (no second kernel solve for the selected model)."""
+    h = HeadingSearch(lambda f: f, feature_dim=VOLUME_DIM, window=2, jump=1e-3)
+    h.candidates(np.random.default_rng(0).random(VOLUME_DIM))
+    L = np.full((4, N_AZIMUTH), -50.0)
+    L[:, 30] = -1.0  # the hull turned by 30 divisions explains the particles: heading +60
+    models = [_CountingModel(L[:3]), _CountingModel(L[3:])]
+    x = torch.zeros(4, 2)
+    logc = h.log_weight(models, np.array([0, 3, 4]), x)
+    np.testing.assert_allclose(logc, -1.0)  # every division is a candidate at the first frame
+    assert h.update(logc) == pytest.approx(60.0)
+    assert [m.calls for m in models] == [1, 1]
+
+
+def test_tracking_the_heading_normalizes_only_the_candidates(volume_fake):
+    """``track`` with a tracked heading normalizes each frame's turns, never the whole
+    sequence's untouched features up front."""
+    bank, F, _, _ = volume_fake
+    shapes = []
+    norm = bank.normalize
+
+    def counting(f):
+        shapes.append(np.shape(f))
+        return norm(f)
+
+    spy = type(bank)(**{**vars(bank), "normalize": counting})
+    track(spy, F[:10], "M5", TrackerConfig(n_particles=50, heading="track"), seed=0)
+    assert shapes == [(N_AZIMUTH, VOLUME_DIM)] * 10
