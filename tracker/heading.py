@@ -40,9 +40,10 @@ Decisions
   degrees a frame, 600 degrees/s at 30 fps, well above a turning person's), with probability
   1 - ``jump``, else any division (``TrackerConfig.heading_jump``, default 1e-3: a wrong
   heading is left after about log(36 / jump) ~ 10 nats of contrary evidence, a few frames of a
-  walking hull's front/back margin). ``HELD`` = 1e-2. Both chosen on clips that are not
-  09_12 (the issue's test clip): CMU 07_01, 02_01, and walks made to turn (07_03 on a circle,
-  08_04 with a U-turn, 02_02 swaying), README "Turning subjects".
+  walking hull's front/back margin; 1e-2 tracked the same). ``HELD`` = 1e-2 (1e-3: within
+  1.4 mm). Both chosen on clips that are not 09_12 (the issue's test clip): CMU 07_01, 02_01,
+  and walks made to turn (07_03 on a circle, 08_04 with a U-turn, 02_02 swaying), README
+  "Turning subjects".
 - The particles take their best candidate turn (pose and heading are not separated by the
   filter: weighting them by the heading marginal sum_s pi^-(s) c_i(s) instead was 4-10 mm
   worse on four of those clips).
