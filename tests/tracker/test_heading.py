@@ -127,12 +127,13 @@ def test_frames_without_evidence_keep_the_heading(volume_fake):
     np.testing.assert_allclose(r.heading[25:29], r.heading[24])
 
 
-def test_turn_kernel_is_a_distribution():
-    for window, jump in [(0, 0.0), (2, 1e-3), (5, 0.3)]:
-        k = np.exp(turn_kernel(window, jump))
-        assert k.shape == (N_AZIMUTH,) and np.isclose(k.sum(), 1.0)
-        np.testing.assert_allclose(k[1:], k[1:][::-1])  # a turn either way alike
-        assert np.all(k[: window + 1] > k[window + 1:].max(initial=0.0) + 1e-12 - jump)
+@pytest.mark.parametrize("window, jump", [(0, 0.0), (2, 1e-3), (5, 0.3)])
+def test_turn_kernel_closed_form(window, jump):
+    k = np.exp(turn_kernel(window, jump))
+    d = np.minimum(np.arange(N_AZIMUTH), N_AZIMUTH - np.arange(N_AZIMUTH))
+    want = np.where(d <= window, (1 - jump) / (2 * window + 1), 0.0) + jump / N_AZIMUTH
+    np.testing.assert_allclose(k, want, rtol=1e-12)
+    assert np.isclose(k.sum(), 1.0)
 
 
 class _CountingModel:
@@ -176,3 +177,20 @@ def test_tracking_the_heading_normalizes_only_the_candidates(volume_fake):
     spy = type(bank)(**{**vars(bank), "normalize": counting})
     track(spy, F[:10], "M5", TrackerConfig(n_particles=50, heading="track"), seed=0)
     assert shapes == [(N_AZIMUTH, VOLUME_DIM)] * 10
+
+
+def test_the_heading_evidence_is_every_models_by_mass():
+    """07_01's start: the selected model (more particles) prefers the mirror a little, the
+    other the truth much more. The heading follows the sum over all particles, each weighed
+    by its prior (the model mass in log c), not the selected model alone."""
+    L = np.full((4, N_AZIMUTH), -30.0)
+    L[:3, N_AZIMUTH // 2], L[:3, 0] = -1.0, -3.0  # model 0: the mirror, a little
+    L[3, 0], L[3, N_AZIMUTH // 2] = 0.0, -20.0  # model 1: the truth, clearly
+    for prior1, want in [(0.0, 0.0), (np.log(0.01), -180.0)]:
+        h = HeadingSearch(lambda f: f, feature_dim=VOLUME_DIM)
+        h.candidates(np.random.default_rng(0).random(VOLUME_DIM))
+        models = [_CountingModel(L[:3]), _CountingModel(L[3:])]
+        logc = h.log_weight(models, np.array([0, 3, 4]), torch.zeros(4, 2))
+        logc = logc + np.array([0.0, 0.0, 0.0, prior1])
+        # sum_i c_i(0) = 3 e^-3 + e^prior1 against sum_i c_i(18) = 3 e^-1 (+ e^-20 e^prior1)
+        assert h.update(logc) == pytest.approx(want)
