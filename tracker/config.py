@@ -132,8 +132,10 @@ class TrackerConfig:
         treadmill); "track": the heading is tracked through the volume descriptor's azimuth
         bins (``tracker.heading``), for a subject who faces any way, walks a curve or turns;
         needs volume features.
-    heading_window : "track": candidate headings either side of the last frame's, in azimuth
-        divisions of 10 degrees.
+    heading_window : "track": the largest turn a frame, in azimuth divisions of 10 degrees:
+        the particles' candidate headings either side of the predicted one.
+    heading_jump : "track": the heading filter's probability a frame that the heading is
+        anywhere (``tracker.heading``): how a front/back mirrored heading is left.
     refine_steps : step 4's local refinement (``tracker.refine``): L-BFGS iterations that move
         each model's estimate to the MAP point of Eq. 1 times the particles' Gaussian (0: the
         paper's weighted mean latent, no refinement). The particles are not changed. Off by
@@ -171,6 +173,7 @@ class TrackerConfig:
     action_label: str = "pose"
     heading: str = "fixed"
     heading_window: int = 2
+    heading_jump: float = 1e-3
     switch_rate: float = 0.2
     min_share: float = 0.2
     refine_steps: int = 0
