@@ -266,17 +266,43 @@ def effective_dims(data: GPDMData, lambda_v: float) -> float:
     return d
 
 
-def _logdet_from_chol(L: Tensor) -> Tensor:
-    return 2.0 * torch.log(torch.diagonal(L)).sum()
+def _kernel_gradient(L: Tensor, Zs: Tensor, a: float, b: float) -> tuple[Tensor, Tensor | None]:
+    """G = 1/2 (a K^{-1} - b L^{-T} Zs Zs^T L^{-1}), symmetrized, for K = L L^T; and W = L^{-T} Zs.
+
+    The gradient dF/dK of F = a/2 log|K| + (terms in Z = L^{-1} Y) whose dF/dZ pulls back to
+    -b/2 L^{-T} Zs Zs^T L^{-1}. Two exact routes, chosen by their flop counts (N = rows, D =
+    columns of Zs):
+
+    - D < 4N/3: W = L^{-T} Zs (N^2 D) and K^{-1} = ``cholesky_inverse(L)`` (~2N^3/3), then
+      a K^{-1} - b W W^T (2 N^2 D). Measured (one thread) 2-2.7x faster than the other route
+      for the 51 pose columns and the 6 latent columns of the dynamics.
+    - else: M = a I - b Zs Zs^T (2 N^2 D) and two triangular solves L^{-T} M L^{-1} (2 N^3),
+      no N^2 D solve: cheaper for D = 1152 features on a few hundred samples.
+
+    W is returned by the first route only (None otherwise); the dynamics needs it for
+    dF/dX_out.
+    """
+    n, dim = Zs.shape
+    if 3 * dim < 4 * n:
+        W = torch.linalg.solve_triangular(L.T, Zs, upper=True)
+        G = torch.cholesky_inverse(L)
+        G.mul_(a).sub_(b * (W @ W.T))
+        return 0.25 * (G + G.T), W
+    M = -b * (Zs @ Zs.T)
+    M.diagonal().add_(a)
+    A = torch.linalg.solve_triangular(L.T, M, upper=True)        # L^{-T} M
+    G = torch.linalg.solve_triangular(L.T, A.T, upper=True)      # L^{-T} (L^{-T} M)^T
+    return 0.25 * (G + G.T), None                                 # 1/2, symmetrized
 
 
 class _ProfiledNLL(torch.autograd.Function):
     """F(K) = D/2 log|K| + N/2 sum_k log(y_k^T K^{-1} y_k), with a hand-written gradient.
 
-    dF/dK = 1/2 L^{-T} (D I - N Zs Zs^T) L^{-1}, Z = L^{-1} Y, Zs = Z diag(q)^{-1/2}: one
-    triangular solve and one (N, D) x (D, N) product per evaluation, about 4x less work than
-    autograd through ``solve_triangular`` when D = 1152, and no explicit inverse. K must be
-    symmetric (only its lower triangle is read); the returned gradient is symmetric.
+    dF/dK = 1/2 L^{-T} (D I - N Zs Zs^T) L^{-1}, Z = L^{-1} Y, Zs = Z diag(q)^{-1/2}
+    (``_kernel_gradient``): one triangular solve and one (N, D) x (D, N) product per
+    evaluation, about 4x less work than autograd through ``solve_triangular`` when D = 1152,
+    and no explicit inverse of the D = 1152 route. K must be symmetric (only its lower
+    triangle is read); the returned gradient is symmetric.
     """
 
     @staticmethod
@@ -292,13 +318,35 @@ class _ProfiledNLL(torch.autograd.Function):
     def backward(ctx, grad: Tensor):
         L, Z, q = ctx.saved_tensors
         n, dim = Z.shape
-        Zs = Z * torch.rsqrt(q)
-        M = -float(n) * (Zs @ Zs.T)
-        M.diagonal().add_(float(dim))
-        A = torch.linalg.solve_triangular(L.T, M, upper=True)        # L^{-T} M
-        G = torch.linalg.solve_triangular(L.T, A.T, upper=True)      # L^{-T} (L^{-T} M)^T
-        G = 0.25 * (G + G.T)                                          # 1/2, symmetrized
+        G, _ = _kernel_gradient(L, Z * torch.rsqrt(q), float(dim), float(n))
         return grad * G, None
+
+
+class _GaussianNLL(torch.autograd.Function):
+    """F(K, Y) = D/2 log|K| + 1/2 tr(K^{-1} Y Y^T) (the dynamics GP, shared kernel over D
+    columns), with a hand-written gradient.
+
+    dF/dK = 1/2 (D K^{-1} - W W^T), dF/dY = W, W = K^{-1} Y = L^{-T} L^{-1} Y
+    (``_kernel_gradient``): the same value as autograd through ``cholesky`` and
+    ``solve_triangular``, without the backward of the Cholesky factorization (measured ~2x
+    faster for the dynamics term on a few hundred to 1800 pairs).
+    """
+
+    @staticmethod
+    def forward(ctx, K: Tensor, Y: Tensor) -> Tensor:
+        L = torch.linalg.cholesky(K)
+        Z = torch.linalg.solve_triangular(L, Y, upper=False)
+        ctx.save_for_backward(L, Z)
+        return Y.shape[1] * torch.log(torch.diagonal(L)).sum() + 0.5 * (Z * Z).sum()
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        L, Z = ctx.saved_tensors
+        n, dim = Z.shape
+        G, W = _kernel_gradient(L, Z, float(dim), 1.0)
+        if W is None:  # many columns (not the dynamics' d): K^{-1} Y by two solves
+            W = torch.linalg.solve_triangular(L.T, Z, upper=True)
+        return grad * G, grad * W
 
 
 def observation_nll(X: Tensor, Y: Tensor, log_lengthscale: Tensor, log_noise: Tensor,
@@ -327,9 +375,7 @@ def dynamics_nll(X: Tensor, in_idx: Tensor, out_idx: Tensor, hyper: HyperParams,
                                      hyper.dyn_log_linear_variance)
     sq = squared_distances(Xin, Xin) if sqdist is None else sqdist[in_idx][:, in_idx]
     K = add_diagonal(kern.from_sqdist(sq, Xin, Xin), torch.exp(hyper.dyn_log_noise), jitter)
-    L = torch.linalg.cholesky(K)
-    Z = torch.linalg.solve_triangular(L, Xout, upper=False)
-    return 0.5 * d * _logdet_from_chol(L) + 0.5 * (Z * Z).sum() + 0.5 * m * d * math.log(2 * math.pi)
+    return _GaussianNLL.apply(K, Xout.contiguous()) + 0.5 * m * d * math.log(2 * math.pi)
 
 
 def x1_nll(X: Tensor, first_idx: Tensor, x1_std: float) -> Tensor:

@@ -138,6 +138,74 @@ def test_gradient_matches_finite_differences(rng):
     assert torch.autograd.gradcheck(f, (Xt, v), eps=1e-6, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.parametrize("dv", [5, 12])
+def test_gradient_matches_finite_differences_on_both_gradient_routes(rng, dv):
+    """``_kernel_gradient`` picks K^{-1} (few columns) or two solves (many) by flop count:
+    n = 7 samples with 5 feature columns takes the first route, with 12 the second."""
+    lengths = (4, 3)
+    X, Yp, Yv = _problem(rng, lengths, dp=3, dv=dv, d=2)
+    data = GPDMData.create(Yp, Yv, lengths)
+    settings = ObjectiveSettings(lambda_v=0.6, balanced=True)
+    Xt = torch.from_numpy(X).requires_grad_(True)
+    v = _hyper(NATURAL).to_vector().clone().requires_grad_(True)
+    f = lambda x, h: neg_log_posterior(x, HyperParams.from_vector(h, True), data, settings)
+    assert torch.autograd.gradcheck(f, (Xt, v), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+def _autograd_objective(X, h, data, settings):
+    """The objective written plainly (Cholesky and solves under autograd): the pre-speedup form."""
+    def chol_terms(K, Y):
+        L = torch.linalg.cholesky(K)
+        Z = torch.linalg.solve_triangular(L, Y, upper=False)
+        return L, Z
+
+    def obs(Y, log_l, log_s2):
+        n, dim = Y.shape
+        sq = ((X[:, None, :] - X[None, :, :]) ** 2).sum(-1)
+        K = torch.exp(-0.5 * sq / torch.exp(2 * log_l)) + (torch.exp(log_s2) + settings.jitter) * torch.eye(n, dtype=X.dtype)
+        L, Z = chol_terms(K, Y)
+        q = (Z * Z).sum(0)
+        return (dim * torch.log(torch.diagonal(L)).sum() + 0.5 * n * torch.log(q).sum()
+                + 0.5 * n * dim * (1.0 + math.log(2 * math.pi) - math.log(n)))
+
+    total = obs(data.Yp, h.pose_log_lengthscale, h.pose_log_noise)
+    if data.Yv is not None:
+        total = total + settings.lambda_v * obs(data.Yv, h.feature_log_lengthscale, h.feature_log_noise)
+    Xin, Xout = X[data.in_idx], X[data.out_idx]
+    m, d = Xout.shape
+    sq = ((Xin[:, None, :] - Xin[None, :, :]) ** 2).sum(-1)
+    K = (torch.exp(h.dyn_log_rbf_variance) * torch.exp(-0.5 * sq / torch.exp(2 * h.dyn_log_lengthscale))
+         + torch.exp(h.dyn_log_linear_variance) * Xin @ Xin.T
+         + (torch.exp(h.dyn_log_noise) + settings.jitter) * torch.eye(m, dtype=X.dtype))
+    L, Z = chol_terms(K, Xout)
+    dyn = d * torch.log(torch.diagonal(L)).sum() + 0.5 * (Z * Z).sum() + 0.5 * m * d * math.log(2 * math.pi)
+    total = total + settings.dynamics_weight(data, d) * dyn
+    terms = objective_terms(X, h, data, settings)
+    return total + terms["x1"] + terms["hyperprior"] + terms["pairs"]
+
+
+@pytest.mark.parametrize("n,dv", [(60, 30), (60, 150), (90, 1152)])
+def test_hand_written_gradients_equal_autograd_of_the_plain_objective(rng, n, dv):
+    """The hand-written backward passes (``_ProfiledNLL``, ``_GaussianNLL``) are exact: value
+    and gradients equal autograd through the plain Cholesky form on a realistic shape."""
+    lengths = (n // 3, n // 3, n - 2 * (n // 3))
+    X, Yp, Yv = _problem(rng, lengths, dp=51, dv=dv, d=6)
+    data = GPDMData.create(Yp, Yv, lengths)
+    settings = ObjectiveSettings(lambda_v=51 / dv)
+    grads = []
+    for fn in (lambda x, h: objective_terms(x, h, data, settings)["total"],
+               lambda x, h: _autograd_objective(x, h, data, settings)):
+        Xt = torch.from_numpy(X).requires_grad_(True)
+        v = _hyper(NATURAL).to_vector().clone().requires_grad_(True)
+        val = fn(Xt, HyperParams.from_vector(v, True))
+        val.backward()
+        grads.append((float(val.detach()), Xt.grad, v.grad))
+    (a, gx, gv), (b, hx, hv) = grads
+    assert a == pytest.approx(b, rel=1e-12)
+    assert torch.allclose(gx, hx, rtol=1e-9, atol=1e-9 * float(hx.abs().max()))
+    assert torch.allclose(gv, hv, rtol=1e-9, atol=1e-9 * float(hv.abs().max()))
+
+
 def test_invariant_to_rescaling_an_output_dimension(rng):
     """Mean-only standardization suffices: rescaling column k by c shifts E by N lambda log c."""
     lengths = (6, 6)
