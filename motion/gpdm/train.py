@@ -23,6 +23,13 @@ Decisions
   and gave a gait loop twice as open on CMU 35_01). The first d principal scores (signs
   fixed: largest loading positive), plus seeded noise of relative size ``init_noise`` (it
   breaks the symmetry of unused dimensions), scaled to rms latent_scale.
+- Feature rank (``feature_rank``, an approximation, off by default: the paper's GPDM sees every
+  feature dimension). When set to r, the feature GP of the *objective* sees the first r
+  principal scores of the centred active feature columns (N x r, from an eigendecomposition
+  of the smaller of their two Gram matrices) instead of the D_V columns, and lambda_V =
+  feature_weight * D_P / r; its cost per evaluation drops from O(N^2 D_V) to O(N^2 r). The
+  fitted model (``GPDM.build``) still holds every feature column, so f_O^V and the tracker's
+  Eq. 1 distance are in the full feature space; only X and the hyper-parameters learnt differ.
 - NaN guard: an evaluation that fails (non-finite value or a failed Cholesky) stops the
   optimization; the best finite point seen is kept and the report says ``stopped: "nan"``.
 """
@@ -74,6 +81,9 @@ class GPDMConfig:
     jitter : kernel diagonal jitter.
     tolerance_grad, tolerance_change, history_size : L-BFGS settings.
     chunk : L-BFGS iterations between progress reports / NaN checks.
+    feature_rank : None (default, every feature column) or r: the objective's feature GP
+        sees the first r principal scores of the features (an approximation, see the module
+        docstring; the fitted model keeps every column).
     num_threads : torch threads during the fit, restored afterwards (None: leave torch's
         setting). **Decided** 1: at these sizes (N <= a few thousand) threads gain little, and
         on a shared 2-core machine a busy second core makes each OpenMP region wait, which
@@ -99,6 +109,7 @@ class GPDMConfig:
     history_size: int = 20
     chunk: int = 10
     num_threads: int | None = 1
+    feature_rank: int | None = None
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:
@@ -108,6 +119,8 @@ class GPDMConfig:
         if self.feature_weight <= 0 or self.latent_scale <= 0 or self.x1_std <= 0:
             # feature_weight 0 would leave the feature GP's hyper-parameters to the prior alone
             raise ValueError("feature_weight, latent_scale and x1_std must be > 0")
+        if self.feature_rank is not None and self.feature_rank < 1:
+            raise ValueError(f"feature_rank must be None or >= 1, got {self.feature_rank}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain values of every field (tuples stay tuples)."""
@@ -155,6 +168,28 @@ def active_columns(Y: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
     std = Y.std(0)
     top = std.max() if std.size else 0.0
     return std > max(rtol * top, 1e-300)
+
+
+def principal_scores(Yc: np.ndarray, rank: int) -> tuple[np.ndarray, float]:
+    """(N, r) first principal scores U_r S_r of centred data Yc (N, D), r = min(rank, N, D),
+    and the fraction of the total variance they keep.
+
+    From the eigendecomposition of the smaller Gram matrix (Yc Yc^T or Yc^T Yc), deterministic;
+    the signs are arbitrary (the objective is invariant to the sign of an output column).
+    """
+    n, dim = Yc.shape
+    r = min(rank, n, dim)
+    total = float(np.sum(Yc * Yc))
+    if n <= dim:
+        w, U = np.linalg.eigh(Yc @ Yc.T)
+        order = np.argsort(w)[::-1][:r]
+        scores = U[:, order] * np.sqrt(np.clip(w[order], 0.0, None))
+    else:
+        w, V = np.linalg.eigh(Yc.T @ Yc)
+        order = np.argsort(w)[::-1][:r]
+        scores = Yc @ V[:, order]
+    kept = float(np.clip(w[order], 0.0, None).sum()) / total if total > 0 else 1.0
+    return scores, kept
 
 
 def pca_init(blocks: list[tuple[np.ndarray, float]], d: int, rng: np.random.Generator,
@@ -235,6 +270,9 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         if not act_v.any():
             raise ValueError("features: every column is constant")
         Yv = Yv_all[:, act_v]
+    feature_kept = None
+    if Yv is not None and config.feature_rank is not None and config.feature_rank < Yv.shape[1]:
+        Yv, feature_kept = principal_scores(Yv - Yv.mean(0), config.feature_rank)
     lambda_v = config.feature_weight * Yp.shape[1] / Yv.shape[1] if Yv is not None else 0.0
 
     data = GPDMData.create(Yp - Yp.mean(0), None if Yv is None else Yv - Yv.mean(0), lengths)
@@ -351,6 +389,8 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         "effective_dims": effective_dims(data, lambda_v),
         "active_pose_dims": int(act_p.sum()),
         "active_feature_dims": None if act_v is None else int(act_v.sum()),
+        "objective_feature_dims": None if Yv is None else int(Yv.shape[1]),
+        "feature_variance_kept": feature_kept,
         "hyper": {k.replace("log_", ""): math.exp(v) for k, v in hyper.to_dict().items()},
     }
     model = GPDM.build(X, lengths, hyper, Yp_all, Yv_all, jitter=config.jitter,

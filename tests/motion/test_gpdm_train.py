@@ -300,3 +300,36 @@ def test_cmu_35_01_walk_closes_a_loop_and_reconstructs(shared_data):
     # measured: gap/diameter 0.06, gap/half-cycle gap 0.08, FK joint RMS 0.8 mm (90 frames)
     assert gap_ratio < 0.15 and gap_vs_half < 0.25
     assert rms_mm < 10.0
+
+
+# ----------------------------------------------------------------------------- feature rank
+@pytest.mark.parametrize("n,dim", [(12, 30), (30, 12)])
+def test_principal_scores_keep_the_gram_matrix_on_both_routes(rng, n, dim):
+    """Scores of full rank reproduce Yc Yc^T (so every distance between samples); a lower
+    rank keeps the largest-variance part, with the fraction of variance reported."""
+    Yc = rng.standard_normal((n, dim)) * np.linspace(3.0, 0.1, dim)
+    Yc -= Yc.mean(0)
+    full, kept = train_mod.principal_scores(Yc, max(n, dim))
+    assert full.shape == (n, min(n, dim)) and kept == pytest.approx(1.0)
+    np.testing.assert_allclose(full @ full.T, Yc @ Yc.T, atol=1e-9 * np.abs(Yc @ Yc.T).max())
+    low, kept3 = train_mod.principal_scores(Yc, 3)
+    s = np.linalg.svd(Yc, compute_uv=False)
+    assert low.shape == (n, 3)
+    np.testing.assert_allclose(np.sort(np.linalg.norm(low, axis=0))[::-1], s[:3], rtol=1e-9)
+    assert kept3 == pytest.approx(float(np.sum(s[:3] ** 2) / np.sum(s**2)), rel=1e-9)
+
+
+def test_feature_rank_trains_on_scores_but_the_model_keeps_every_feature():
+    P, F = feature_data()
+    full, rep_full = fit_gpdm([P], [F], GPDMConfig(max_iter=5))
+    same, _ = fit_gpdm([P], [F], GPDMConfig(max_iter=5, feature_rank=F.shape[1]))
+    assert torch.equal(full.X, same.X)  # a rank >= D_V is the default
+    model, rep = fit_gpdm([P], [F], GPDMConfig(max_iter=30, feature_rank=8))
+    assert rep["objective_feature_dims"] == 8 and rep_full["objective_feature_dims"] == F.shape[1]
+    assert 0.5 < rep["feature_variance_kept"] <= 1.0
+    assert rep["lambda_v"] == pytest.approx(51 / 8)
+    assert model.feature_dim == F.shape[1]
+    recon = model.feature_mean(model.X).numpy()
+    assert np.sqrt(np.mean((recon - F) ** 2)) < 0.1 * F.std()
+    with pytest.raises(ValueError, match="feature_rank"):
+        GPDMConfig(feature_rank=0)
