@@ -80,6 +80,13 @@ class GPDMConfig:
     bounds : overrides of objective.DEFAULT_BOUNDS.
     jitter : kernel diagonal jitter.
     tolerance_grad, tolerance_change, history_size : L-BFGS settings.
+    rel_tolerance : 0 (default, off) or the relative stop rule: training stops ("converged")
+        when the best objective improved by less than rel_tolerance * |objective| over the
+        last ``stall_window`` iterations. L-BFGS's own tolerances are absolute and, on the
+        GPDM, are practically never met (a 300-frame action model still gained ~3e-5 of
+        |E| per 50 iterations after 5000 iterations); this rule is scale-free, so an action
+        model and a unified model of all frames are stopped alike.
+    stall_window : iterations over which rel_tolerance is judged (checked every ``chunk``).
     chunk : L-BFGS iterations between progress reports / NaN checks.
     feature_rank : None (default, every feature column) or r: the objective's feature GP
         sees the first r principal scores of the features (an approximation, see the module
@@ -110,6 +117,8 @@ class GPDMConfig:
     chunk: int = 10
     num_threads: int | None = 1
     feature_rank: int | None = None
+    rel_tolerance: float = 0.0
+    stall_window: int = 50
 
     def __post_init__(self) -> None:
         if self.latent_dim < 1:
@@ -119,6 +128,9 @@ class GPDMConfig:
         if self.feature_weight <= 0 or self.latent_scale <= 0 or self.x1_std <= 0:
             # feature_weight 0 would leave the feature GP's hyper-parameters to the prior alone
             raise ValueError("feature_weight, latent_scale and x1_std must be > 0")
+        if self.rel_tolerance < 0 or self.stall_window < 1:
+            raise ValueError(f"rel_tolerance must be >= 0 and stall_window >= 1, got "
+                             f"{self.rel_tolerance}, {self.stall_window}")
         if self.feature_rank is not None and self.feature_rank < 1:
             raise ValueError(f"feature_rank must be None or >= 1, got {self.feature_rank}")
 
@@ -249,7 +261,8 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
     Returns
     -------
     (GPDM, report) with report keys: iterations, evaluations, initial_objective, objective,
-    terms, seconds, stopped ("converged" | "max_iter" | "nan"), n_frames, lambda_v,
+    terms, seconds, stopped ("converged" | "max_iter" | "nan"), stop_rule ("lbfgs_tolerance" |
+    "rel_tolerance" | "max_iter" | "nan"), n_frames, lambda_v,
     dynamics_weight, active_pose_dims, active_feature_dims, hyper (natural values).
     """
     t0 = time.perf_counter()
@@ -312,7 +325,7 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         return objective_terms(latents(Zt), hp, data, settings)
 
     with torch_threads(config.num_threads):
-        stopped = "max_iter"
+        stopped = rule = "max_iter"
         n_eval = 0
         best: dict[str, Any] = {"loss": math.inf, "Z": Z.detach().clone(), "raw": raw.detach().clone()}
         with torch.no_grad():
@@ -347,6 +360,7 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
             return loss
 
         iters = 0
+        history: list[tuple[int, float]] = [(0, initial)]  # (iterations, best objective)
         while iters < config.max_iter:
             step = min(config.chunk, config.max_iter - iters)
             opt.param_groups[0]["max_iter"] = step
@@ -357,15 +371,22 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
             try:
                 opt.step(closure)
             except _NonFinite:
-                stopped = "nan"
+                stopped = rule = "nan"
                 break
             done = state.get("n_iter", 0) - before
             iters += done
             if progress is not None:
                 progress(iters, config.max_iter, best["loss"])
             if done < step and n_eval - evals_before < 4 * step:  # met an L-BFGS tolerance
-                stopped = "converged"
+                stopped, rule = "converged", "lbfgs_tolerance"
                 break
+            history.append((iters, best["loss"]))
+            if config.rel_tolerance > 0 and iters >= config.stall_window:
+                # best objective stall_window iterations ago (or the latest chunk end before)
+                then = next(f for it, f in reversed(history) if it <= iters - config.stall_window)
+                if then - best["loss"] < config.rel_tolerance * abs(best["loss"]):
+                    stopped, rule = "converged", "rel_tolerance"
+                    break
         with torch.no_grad():
             Z.copy_(best["Z"])
             raw.copy_(best["raw"])
@@ -382,6 +403,7 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         "terms": terms,
         "seconds": time.perf_counter() - t0,
         "stopped": stopped,
+        "stop_rule": rule,
         "n_frames": n,
         "seq_lengths": list(lengths),
         "lambda_v": lambda_v,

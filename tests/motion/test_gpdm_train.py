@@ -333,3 +333,21 @@ def test_feature_rank_trains_on_scores_but_the_model_keeps_every_feature():
     assert np.sqrt(np.mean((recon - F) ** 2)) < 0.1 * F.std()
     with pytest.raises(ValueError, match="feature_rank"):
         GPDMConfig(feature_rank=0)
+
+
+# ----------------------------------------------------------------------------- stop rule
+def test_relative_stop_rule_stops_when_the_objective_stalls():
+    """rel_tolerance stops once the best objective gains less than rel_tolerance * |E| over
+    stall_window iterations; 0 (the default) leaves the run to max_iter as before."""
+    P, F = feature_data()
+    off, rep_off = fit_gpdm([P], [F], GPDMConfig(max_iter=120, chunk=10))
+    assert rep_off["stopped"] == "max_iter" and rep_off["stop_rule"] == "max_iter"
+    loose, rep = fit_gpdm([P], [F], GPDMConfig(max_iter=120, chunk=10, rel_tolerance=1e-2,
+                                               stall_window=20))
+    assert rep["stopped"] == "converged" and rep["stop_rule"] == "rel_tolerance"
+    assert 20 <= rep["iterations"] < 120
+    # the same trajectory as without the rule, cut where it stalled
+    again, _ = fit_gpdm([P], [F], GPDMConfig(max_iter=rep["iterations"], chunk=10))
+    assert torch.equal(again.X, loose.X)
+    with pytest.raises(ValueError, match="rel_tolerance"):
+        GPDMConfig(rel_tolerance=-1.0)
