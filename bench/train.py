@@ -10,6 +10,19 @@ objectives reached. Then the time of one ``--frames``-frame action model trained
 default ``GPDMConfig`` (its own iteration cap, ``--full-iters``), the "300-frame action model"
 target.
 
+At convergence (``--converge-frames``, 0 skips it): the same banks, of fewer frames per action
+so that the unified model can run to its stop, each GPDM trained until the relative stop rule
+(``GPDMConfig.rel_tolerance`` over ``stall_window`` iterations, the same rule for both
+routes, ``--rel-tol``) or ``--converge-max-iter``. L-BFGS's own absolute tolerances are
+practically never met on a GPDM, so "trained until the stop rule" means this rule.
+
+Per bank: wall and CPU seconds (the process's, one torch thread: CPU time is the robust
+figure on a shared machine), the independent route split into GPDM fits and the rest (path
+synthesis, path features, normalization), iterations and evaluations, and three ratios:
+unified / independent in CPU seconds of the whole build, of the GPDM fits only, and per
+objective evaluation (what remains when the iteration counts are taken out). ``--feature-rank``
+sets ``GPDMConfig.feature_rank`` for both routes (an approximation, off by default).
+
 Features: to keep the bench self-contained (no rendering, no carving), a STAND-IN of the
 volume descriptor's dimension: a fixed random linear map (seed 0) of the 51 root-centred,
 heading-free joint coordinates to 1152-D, plus Gaussian noise (1 % of the feature std); path
@@ -17,6 +30,7 @@ features are the same map of the synthesized joint positions. The GPDM cost depe
 feature dimension and the sample count, not on what the features are.
 
 Run:  OMP_NUM_THREADS=1 .venv/bin/python bench/train.py [--frames 300] [--iters 15] [--threads 1]
+      [--converge-frames 100] [--rel-tol 1e-3] [--feature-rank R]
 Last line: one JSON object.
 """
 
@@ -24,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -73,7 +88,7 @@ def make_actions(frames: int, feats: StandInFeatures) -> list[ActionData]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=300, help="frames per action")
+    ap.add_argument("--frames", type=int, default=300, help="frames per action (capped banks)")
     ap.add_argument("--iters", type=int, default=15, help="L-BFGS cap, equal for both kinds")
     ap.add_argument("--sizes", default="2,4,6", help="numbers of actions")
     ap.add_argument(
@@ -88,21 +103,85 @@ def main() -> None:
         default=GPDMConfig().max_iter,
         help="iteration cap of the single full action model (0: skip it)",
     )
+    ap.add_argument("--converge-frames", type=int, default=100,
+                    help="frames per action of the banks trained to convergence (0: skip)")
+    ap.add_argument("--converge-sizes", default="6", help="numbers of actions, at convergence")
+    ap.add_argument("--rel-tol", type=float, default=1e-3,
+                    help="GPDMConfig.rel_tolerance of the runs to convergence")
+    ap.add_argument("--stall-window", type=int, default=50, help="GPDMConfig.stall_window")
+    ap.add_argument("--converge-max-iter", type=int, default=5000,
+                    help="iteration cap of the runs to convergence (a safety net)")
+    ap.add_argument("--feature-rank", type=int, default=None,
+                    help="GPDMConfig.feature_rank for both routes (default: every feature)")
     args = ap.parse_args()
     with torch_threads(args.threads):
         result = run(args)
     print(json.dumps(result))
 
 
+def _timed(fn):
+    """(result, wall seconds, CPU seconds of this process) of fn()."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    out = fn()
+    return out, time.perf_counter() - t0, time.process_time() - c0
+
+
+def compare(actions: list[ActionData], feats: StandInFeatures, cfg: GPDMConfig) -> dict:
+    """Both routes on the same actions and config, in this process; their figures and ratios."""
+    ind, t_ind, c_ind = _timed(lambda: build_bank(
+        actions, "independent", path_feature_fn=feats.path_features, gpdm_config=cfg))
+    uni, t_uni, c_uni = _timed(lambda: build_bank(actions, "unified", gpdm_config=cfg))
+    (um,) = uni.models
+    gp_cpu = sum(m.report["cpu_seconds"] for m in ind.models)
+    gp_eval = sum(m.report["cpu_seconds"] / m.report["evaluations"] for m in ind.models)
+    u_eval = um.report["cpu_seconds"] / um.report["evaluations"]
+    return {
+        "actions": len(actions),
+        "frames": sum(len(a.motion) for a in actions),
+        "independent": {
+            "seconds": round(t_ind, 3),
+            "cpu_seconds": round(c_ind, 3),
+            "gpdm_cpu_seconds": round(gp_cpu, 3),
+            "other_cpu_seconds": round(c_ind - gp_cpu, 3),
+            "samples_per_model": [m.n_samples for m in ind.models],
+            "synthesized_samples": int(sum(m.sample_is_synthetic.sum() for m in ind.models)),
+            "paths": len(ind.paths),
+            "iterations": [m.report["iterations"] for m in ind.models],
+            "evaluations": [m.report["evaluations"] for m in ind.models],
+            "stopped": [m.report["stop_rule"] for m in ind.models],
+            "objective": [round(m.report["objective"], 2) for m in ind.models],
+            "objective_sum": round(sum(m.report["objective"] for m in ind.models), 2),
+            "cpu_seconds_per_model": [round(m.report["cpu_seconds"], 3) for m in ind.models],
+            "cpu_seconds_per_evaluation_sum": round(gp_eval, 5),
+        },
+        "unified": {
+            "seconds": round(t_uni, 3),
+            "cpu_seconds": round(c_uni, 3),
+            "samples": um.n_samples,
+            "iterations": um.report["iterations"],
+            "evaluations": um.report["evaluations"],
+            "stopped": um.report["stop_rule"],
+            "objective": round(um.report["objective"], 2),
+            "cpu_seconds_per_evaluation": round(u_eval, 5),
+        },
+        "ratio_unified_over_independent": round(c_uni / c_ind, 2),
+        "ratio_wall": round(t_uni / t_ind, 2),
+        "ratio_gpdm_only": round(um.report["cpu_seconds"] / gp_cpu, 2),
+        "ratio_per_evaluation": round(u_eval / gp_eval, 2),
+    }
+
+
 def run(args: argparse.Namespace) -> dict:
     """The bench of ``main``'s arguments; returns its JSON object."""
-    sizes = [int(s) for s in args.sizes.split(",")]
-    if max(sizes) > len(ORDER):
+    sizes = [int(s) for s in args.sizes.split(",") if s]
+    conv_sizes = [int(s) for s in args.converge_sizes.split(",") if s]
+    if max(sizes + conv_sizes) > len(ORDER):
         raise SystemExit(f"at most {len(ORDER)} actions")
 
     feats = StandInFeatures()
     actions = make_actions(args.frames, feats)
-    cfg = GPDMConfig(max_iter=args.iters, num_threads=args.threads)
+    cfg = GPDMConfig(max_iter=args.iters, num_threads=args.threads,
+                     feature_rank=args.feature_rank)
     # warm-up: torch's first linear-algebra calls carry seconds of one-off set-up
     build_bank(
         [ActionData("warmup", actions[0].motion.slice(0, 40), actions[0].features[:40])],
@@ -111,83 +190,77 @@ def run(args: argparse.Namespace) -> dict:
     )
     banks = []
     for n in sizes:
-        acts = actions[:n]
-        t0 = time.perf_counter()
-        ind = build_bank(acts, "independent", path_feature_fn=feats.path_features, gpdm_config=cfg)
-        t_ind = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        uni = build_bank(acts, "unified", gpdm_config=cfg)
-        t_uni = time.perf_counter() - t0
-        (um,) = uni.models
-        row = {
-            "actions": n,
-            "frames": n * args.frames,
-            "independent": {
-                "seconds": round(t_ind, 3),
-                "gpdm_seconds": round(sum(m.report["seconds"] for m in ind.models), 3),
-                "samples_per_model": [m.n_samples for m in ind.models],
-                "synthesized_samples": int(sum(m.sample_is_synthetic.sum() for m in ind.models)),
-                "paths": len(ind.paths),
-                "iterations": [m.report["iterations"] for m in ind.models],
-                "objective": [round(m.report["objective"], 2) for m in ind.models],
-                "objective_sum": round(sum(m.report["objective"] for m in ind.models), 2),
-                "seconds_per_model": [round(m.report["seconds"], 3) for m in ind.models],
-            },
-            "unified": {
-                "seconds": round(t_uni, 3),
-                "samples": um.n_samples,
-                "iterations": um.report["iterations"],
-                "objective": round(um.report["objective"], 2),
-            },
-            "ratio_unified_over_independent": round(t_uni / t_ind, 2),
-            "ratio_gpdm_only": round(
-                um.report["seconds"] / sum(m.report["seconds"] for m in ind.models), 2
-            ),
-        }
+        row = compare(actions[:n], feats, cfg)
         banks.append(row)
-        print(
-            f"{n} actions: independent {t_ind:.1f} s, unified {t_uni:.1f} s, "
-            f"ratio {t_uni / t_ind:.2f}",
-            flush=True,
-        )
+        print(f"{n} actions, cap {args.iters}: independent {row['independent']['cpu_seconds']:.1f} "
+              f"CPU s, unified {row['unified']['cpu_seconds']:.1f} CPU s, "
+              f"ratio {row['ratio_unified_over_independent']:.2f}", flush=True)
+
+    converged = []
+    if args.converge_frames > 0:
+        c_actions = make_actions(args.converge_frames, feats)
+        c_cfg = GPDMConfig(max_iter=args.converge_max_iter, num_threads=args.threads,
+                           rel_tolerance=args.rel_tol, stall_window=args.stall_window,
+                           feature_rank=args.feature_rank)
+        for n in conv_sizes:
+            row = compare(c_actions[:n], feats, c_cfg)
+            converged.append(row)
+            print(f"{n} actions to convergence: independent "
+                  f"{row['independent']['cpu_seconds']:.1f} CPU s "
+                  f"({row['independent']['iterations']} it.), unified "
+                  f"{row['unified']['cpu_seconds']:.1f} CPU s ({row['unified']['iterations']} it.), "
+                  f"ratio {row['ratio_unified_over_independent']:.2f}", flush=True)
 
     full = None
     if args.full_iters > 0:
-        cfg_full = GPDMConfig(max_iter=args.full_iters, num_threads=args.threads)
-        t0 = time.perf_counter()
-        (model,) = build_bank(actions[:1], "independent", gpdm_config=cfg_full).models
+        cfg_full = GPDMConfig(max_iter=args.full_iters, num_threads=args.threads,
+                              feature_rank=args.feature_rank)
+        (model,), t_full, c_full = _timed(
+            lambda: build_bank(actions[:1], "independent", gpdm_config=cfg_full).models)
         rep = model.report
-        t_full = time.perf_counter() - t0
         full = {
             "frames": args.frames,
             "seconds": round(t_full, 3),
+            "cpu_seconds": round(c_full, 3),
             "iterations": rep["iterations"],
             "max_iter": args.full_iters,
             "stopped": rep["stopped"],
             "objective": round(rep["objective"], 2),
             "target_seconds": 30.0,
-            "meets_target": bool(t_full < 30.0),
+            "meets_target": bool(c_full < 30.0),
         }
         print(
-            f"one {args.frames}-frame model, cap {args.full_iters}: {t_full:.1f} s "
+            f"one {args.frames}-frame model, cap {args.full_iters}: {c_full:.1f} CPU s "
             f"({rep['iterations']} iterations, {rep['stopped']})",
             flush=True,
         )
 
     six = next((b for b in banks if b["actions"] == 6), None)
+    six_c = next((b for b in converged if b["actions"] == 6), None)
     result = {
         "bench": "train",
         "features": f"stand-in: fixed random projection of the 51 joint coordinates to "
         f"{FEATURE_DIM}-D plus 1% noise (not the volume descriptor)",
         "frames_per_action": args.frames,
         "iteration_cap": args.iters,
+        "feature_rank": args.feature_rank,
         "threads": args.threads,
+        "load_average": [round(v, 2) for v in os.getloadavg()],
         "torch": torch.__version__,
         "python": platform.python_version(),
         "banks": banks,
+        "at_convergence": {
+            "frames_per_action": args.converge_frames,
+            "rel_tolerance": args.rel_tol,
+            "stall_window": args.stall_window,
+            "max_iter": args.converge_max_iter,
+            "banks": converged,
+        },
         "action_model": full,
         "target_ratio_6_actions": 10.0,
         "ratio_6_actions": None if six is None else six["ratio_unified_over_independent"],
+        "ratio_6_actions_at_convergence": (
+            None if six_c is None else six_c["ratio_unified_over_independent"]),
     }
     return result
 
