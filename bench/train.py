@@ -49,7 +49,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hulltrack.motion.bank import ActionData, build_bank
+from hulltrack.motion.bank import ActionData, build_bank, building
 from hulltrack.motion.gpdm import GPDMConfig
 from hulltrack.motion.paths import pose_frame_positions
 from hulltrack.motion.procedural import procedural_motion
@@ -119,6 +119,29 @@ def main() -> None:
     print(json.dumps(result))
 
 
+class _FitClock:
+    """CPU seconds of each ``fit_gpdm`` call made by ``build_bank``, in call order (the fit
+    report keeps wall seconds only: a bank's files hold no timing that would differ between
+    two identical runs)."""
+
+    def __init__(self) -> None:
+        self.cpu: list[float] = []
+        self._fit = building.fit_gpdm
+
+    def __enter__(self) -> _FitClock:
+        def timed(*args, **kwargs):
+            c0 = time.process_time()
+            out = self._fit(*args, **kwargs)
+            self.cpu.append(time.process_time() - c0)
+            return out
+
+        building.fit_gpdm = timed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        building.fit_gpdm = self._fit
+
+
 def _timed(fn):
     """(result, wall seconds, CPU seconds of this process) of fn()."""
     t0, c0 = time.perf_counter(), time.process_time()
@@ -128,13 +151,16 @@ def _timed(fn):
 
 def compare(actions: list[ActionData], feats: StandInFeatures, cfg: GPDMConfig) -> dict:
     """Both routes on the same actions and config, in this process; their figures and ratios."""
-    ind, t_ind, c_ind = _timed(lambda: build_bank(
-        actions, "independent", path_feature_fn=feats.path_features, gpdm_config=cfg))
-    uni, t_uni, c_uni = _timed(lambda: build_bank(actions, "unified", gpdm_config=cfg))
+    with _FitClock() as ind_clock:
+        ind, t_ind, c_ind = _timed(lambda: build_bank(
+            actions, "independent", path_feature_fn=feats.path_features, gpdm_config=cfg))
+    with _FitClock() as uni_clock:
+        uni, t_uni, c_uni = _timed(lambda: build_bank(actions, "unified", gpdm_config=cfg))
     (um,) = uni.models
-    gp_cpu = sum(m.report["cpu_seconds"] for m in ind.models)
-    gp_eval = sum(m.report["cpu_seconds"] / m.report["evaluations"] for m in ind.models)
-    u_eval = um.report["cpu_seconds"] / um.report["evaluations"]
+    (u_cpu,) = uni_clock.cpu
+    gp_cpu = sum(ind_clock.cpu)
+    gp_eval = sum(c / m.report["evaluations"] for c, m in zip(ind_clock.cpu, ind.models))
+    u_eval = u_cpu / um.report["evaluations"]
     return {
         "actions": len(actions),
         "frames": sum(len(a.motion) for a in actions),
@@ -151,7 +177,7 @@ def compare(actions: list[ActionData], feats: StandInFeatures, cfg: GPDMConfig) 
             "stopped": [m.report["stop_rule"] for m in ind.models],
             "objective": [round(m.report["objective"], 2) for m in ind.models],
             "objective_sum": round(sum(m.report["objective"] for m in ind.models), 2),
-            "cpu_seconds_per_model": [round(m.report["cpu_seconds"], 3) for m in ind.models],
+            "cpu_seconds_per_model": [round(c, 3) for c in ind_clock.cpu],
             "cpu_seconds_per_evaluation_sum": round(gp_eval, 5),
         },
         "unified": {
@@ -166,7 +192,7 @@ def compare(actions: list[ActionData], feats: StandInFeatures, cfg: GPDMConfig) 
         },
         "ratio_unified_over_independent": round(c_uni / c_ind, 2),
         "ratio_wall": round(t_uni / t_ind, 2),
-        "ratio_gpdm_only": round(um.report["cpu_seconds"] / gp_cpu, 2),
+        "ratio_gpdm_only": round(u_cpu / gp_cpu, 2),
         "ratio_per_evaluation": round(u_eval / gp_eval, 2),
     }
 

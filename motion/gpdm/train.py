@@ -261,11 +261,11 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
     Returns
     -------
     (GPDM, report) with report keys: iterations, evaluations, initial_objective, objective,
-    terms, seconds, cpu_seconds (of the process), stopped ("converged" | "max_iter" | "nan"), stop_rule ("lbfgs_tolerance" |
+    terms, seconds, stopped ("converged" | "max_iter" | "nan"), stop_rule ("lbfgs_tolerance" |
     "rel_tolerance" | "max_iter" | "nan"), n_frames, lambda_v,
     dynamics_weight, active_pose_dims, active_feature_dims, hyper (natural values).
     """
-    t0, c0 = time.perf_counter(), time.process_time()
+    t0 = time.perf_counter()
     Yp_all, lengths = _stack(poses, "poses")
     Yv_all = None
     if features is not None:
@@ -402,7 +402,6 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         "objective": terms["total"],
         "terms": terms,
         "seconds": time.perf_counter() - t0,
-        "cpu_seconds": time.process_time() - c0,
         "stopped": stopped,
         "stop_rule": rule,
         "n_frames": n,
