@@ -67,7 +67,7 @@ class TrackerConfig:
         3: 69.0 / 195.1 / 15.0; 4: 68.0 / 197.5 / 14.7; 8: 68.4 / 203.1 / 15.9. M3, M4
         and M1 gain on the cross-subject clips too (M3 75.3 -> 70.3 mm over the four),
         but on the demo (its banks of the final code, seeds 0-4, 1 -> 2) M5 goes 12.7 ->
-        13.3 mm, M4 12.8 -> 27.0 mm (its switch test then leaves walk late) and M1 43.6 ->
+        13.3 mm, M4 12.8 -> 27.0 mm and M1 43.6 ->
         50.7 mm: the demo's one synthetic body of the training's own kind is the case a
         sharper Eq. 1 helps least. ``--tracker sharpness=1`` is the paper's. A flatter
         Eq. 1 lets the weighted mean average over poses the frame has ruled out; a much
