@@ -43,6 +43,7 @@ import platform
 import sys
 import time
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 import torch
@@ -128,7 +129,7 @@ class _FitClock:
         self.cpu: list[float] = []
         self._fit = building.fit_gpdm
 
-    def __enter__(self) -> _FitClock:
+    def __enter__(self) -> Self:
         def timed(*args, **kwargs):
             c0 = time.process_time()
             out = self._fit(*args, **kwargs)

@@ -342,7 +342,7 @@ class _GaussianNLL(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad: Tensor):
         L, Z = ctx.saved_tensors
-        n, dim = Z.shape
+        _, dim = Z.shape
         G, W = _kernel_gradient(L, Z, float(dim), 1.0)
         if W is None:  # many columns (not the dynamics' d): K^{-1} Y by two solves
             W = torch.linalg.solve_triangular(L.T, Z, upper=True)

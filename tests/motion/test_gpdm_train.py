@@ -340,7 +340,7 @@ def test_relative_stop_rule_stops_when_the_objective_stalls():
     """rel_tolerance stops once the best objective gains less than rel_tolerance * |E| over
     stall_window iterations; 0 (the default) leaves the run to max_iter as before."""
     P, F = feature_data()
-    off, rep_off = fit_gpdm([P], [F], GPDMConfig(max_iter=120, chunk=10))
+    _, rep_off = fit_gpdm([P], [F], GPDMConfig(max_iter=120, chunk=10))
     assert rep_off["stopped"] == "max_iter" and rep_off["stop_rule"] == "max_iter"
     loose, rep = fit_gpdm([P], [F], GPDMConfig(max_iter=120, chunk=10, rel_tolerance=1e-2,
                                                stall_window=20))

@@ -4,8 +4,8 @@ shifts, and a turned subject tracked as well as an unturned one, with its headin
 from __future__ import annotations
 
 import numpy as np
-import torch
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

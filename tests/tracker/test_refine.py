@@ -67,7 +67,7 @@ def test_refinement_moves_towards_the_frame_and_prior_holds_it(obs):
     W = np.full(80, 1 / 80)
     loose = refine_latent(lik, xs, W, xbar, feats[j], 0.1, 20, 0.5, 0.5, prior=1e-3)
     tight = refine_latent(lik, xs, W, xbar, feats[j], 0.1, 20, 0.5, 0.5, prior=1e3)
-    lc = lambda x: lik.log_c(torch.as_tensor(x[None]), feats[j])[0]  # noqa: E731
+    lc = lambda x: lik.log_c(torch.as_tensor(x[None]), feats[j])[0]
     assert lc(loose) > lc(xbar) + 1.0
     assert np.linalg.norm(tight - xbar) < 0.5 * np.linalg.norm(loose - xbar)
 

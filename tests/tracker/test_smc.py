@@ -279,7 +279,7 @@ def test_real_refinement_changes_the_estimate_only(real, switching):
     and without it (same seed)."""
     from hulltrack.tracker import TrackerConfig
 
-    seq, F = switching
+    _, F = switching
     bank = real.banks["independent"]
     a = track(bank, F[:60], "M5", TrackerConfig(), seed=2, keep_particles=True)
     b = track(bank, F[:60], "M5", TrackerConfig(refine_steps=5), seed=2, keep_particles=True)

@@ -21,6 +21,7 @@ the end of the phase before it to the end of its own last job.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from dataclasses import asdict, dataclass, field
@@ -30,7 +31,7 @@ import numpy as np
 
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
 from hulltrack.motion.skeleton import Motion
-from hulltrack.motion.threads import torch_threads
+from hulltrack.motion.threads import single_threaded, torch_threads
 from hulltrack.tools import logs
 from hulltrack.tools.experiment.floors import (
     feature_optimum_mm,
@@ -512,7 +513,9 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     figure = None
     results: dict = {}
     main = "paper" if "paper" in protocols else protocols[0]
-    with torch_threads(TORCH_THREADS), workers:
+    # in this process, the workers' one-thread BLAS too: the same tables whatever --jobs
+    pinned = contextlib.nullcontext() if workers.parallel else single_threaded()
+    with torch_threads(TORCH_THREADS), pinned, workers:
         for n in chosen:
             set_infos, set_records, set_figure, set_groups = _run_set(run, all_sets[n],
                                                                       figure is None)
