@@ -35,7 +35,7 @@ from hulltrack.motion.skeleton import (
 )
 from hulltrack.tracker.config import TrackerConfig
 from hulltrack.tracker.likelihood import observation_ok
-from hulltrack.tracker.state_space import BankStateSpace
+from hulltrack.tracker.state_space import BankStateSpace, median_step
 
 __all__ = ["feature_optimum", "model_floor_mm", "representation_floor_mm", "torch_positions"]
 
@@ -166,8 +166,7 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
     cands = []
     for m in ssm.models:
         X = m.X_np
-        step = np.linalg.norm(np.diff(X, axis=0), axis=1)
-        r = radius * (float(np.median(step)) if len(step) else 1.0)
+        r = radius * (median_step(X) if len(X) > 1 else 1.0)
         u = rng.normal(size=(len(X), per_sample, X.shape[1]))
         u *= (rng.uniform(size=(len(X), per_sample, 1)) ** (1 / X.shape[1])
               / np.linalg.norm(u, axis=2, keepdims=True))

@@ -36,13 +36,20 @@ from hulltrack.tracker.protocols import ActionModelLike, BankLike
 from hulltrack.tracker.refine import refine_latent
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["BankStateSpace", "LatentModel"]
+__all__ = ["BankStateSpace", "LatentModel", "median_step"]
 
 
 def _np(a: Any) -> np.ndarray:
     if hasattr(a, "detach"):
         a = a.detach().cpu().numpy()
     return np.asarray(a, dtype=np.float64)
+
+
+def median_step(X: np.ndarray) -> float:
+    """The median distance between consecutive training latents (N, d): how far one frame of
+    motion moves in a model's latent space; 0.0 with fewer than two latents."""
+    steps = np.linalg.norm(np.diff(np.asarray(X), axis=0), axis=1)
+    return float(np.median(steps)) if len(steps) else 0.0
 
 
 def _call(fn: Callable, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -100,8 +107,7 @@ class LatentModel:
 
     def _scale(self, g: Any, source: str) -> float:
         if source == "step":
-            steps = np.linalg.norm(np.diff(self.X_np, axis=0), axis=1)
-            s = float(np.median(steps)) if len(steps) else 0.0
+            s = median_step(self.X_np)
         elif source == "latent_spread":
             s = float(np.mean(_np(g.latent_spread())))
         else:
