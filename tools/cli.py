@@ -348,6 +348,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--placement", choices=("treadmill", "world"), default="treadmill",
                    help="treadmill: horizontal translation and mean heading removed; world: "
                         "as the mocap moves")
+    # tools/studio/rig.py: the standard ring is too small for a clip that walks across the
+    # room at world placement; "fit" depends on the clip only, not on --placement, so a clip's
+    # treadmill and world captures share their cameras
+    p.add_argument("--rig", choices=("ring", "fit"), default="ring",
+                   help="ring: the standard ring (radius 4 m around the origin); fit: a ring "
+                        "centred on the clip and sized so every camera sees the body on every "
+                        "frame at either placement (the same cameras for both)")
     p.add_argument("--seed", type=natural, default=0,
                    help="seed of the procedural motion and the sensor noise")
     p.add_argument("--rrd", type=Path, metavar="FILE", help="a rerun recording of the capture")

@@ -15,7 +15,6 @@ import numpy as np
 
 from hulltrack.motion.mocap import load_mocap
 from hulltrack.motion.procedural import ACTIONS, procedural_sequence
-from hulltrack.recon.camera import ring_rig
 from hulltrack.tools import logs, pipeline
 from hulltrack.tools.demo import run_demo
 from hulltrack.tools.experiment import run_experiment
@@ -75,15 +74,14 @@ def cmd_synth(args: argparse.Namespace) -> int:
         raise UserError(f"{args.out}: exists; synth writes a new capture (remove it or choose "
                         "another --out)")
     motion = _motion_from_args(args)
-    cameras = ring_rig(n=args.cameras, size=args.size)
-    out = synthesize_capture(motion, args.out, cameras=cameras, size=args.size, fps=args.fps,
-                             seed=args.seed, placement=args.placement,
-                             video=FRAME_STORAGE[args.frames_as])
+    out = synthesize_capture(motion, args.out, size=args.size, fps=args.fps, seed=args.seed,
+                             placement=args.placement, video=FRAME_STORAGE[args.frames_as],
+                             rig=args.rig, n_cameras=args.cameras)
     if args.rrd is not None:
         log_capture(Capture.open(out), args.rrd)
         log.info("wrote %s (open it with: rerun %s)", args.rrd, args.rrd)
-    log.info("wrote capture %s: %d frames, %d cameras at %dx%d", out, len(motion), len(cameras),
-             *args.size)
+    log.info("wrote capture %s: %d frames, %d cameras at %dx%d (rig %s)", out, len(motion),
+             args.cameras, *args.size, args.rig)
     logs.result(str(out))
     return 0
 

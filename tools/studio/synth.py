@@ -9,6 +9,7 @@ from a real capture (except by the extra ground truth).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import asdict
 from pathlib import Path
 
@@ -21,6 +22,9 @@ from hulltrack.tools.io.capture import CaptureWriter
 from hulltrack.tools.progress import iterate
 from hulltrack.tools.studio.body import BodyModel, BodyShape
 from hulltrack.tools.studio.render import StudioConfig, StudioRenderer
+from hulltrack.tools.studio.rig import BODY_PAD, RIGS, body_corners, fit_ring_rig, view_margin
+
+log = logging.getLogger(__name__)
 
 PLACEMENTS = ("treadmill", "world")
 # how a capture's frames are stored (``synth --frames-as``): the CaptureWriter ``video`` suffix.
@@ -64,6 +68,52 @@ def place_motion(motion: Motion, placement: str = "treadmill") -> Motion:
                   None if motion.labels is None else list(motion.labels))
 
 
+def studio_rig(clip: Motion, rig: str = "ring", n: int = 8,
+               size: tuple[int, int] = (1024, 768)) -> list[Camera]:
+    """The synthetic studio's cameras for a clip.
+
+    Parameters
+    ----------
+    clip : the captured frames of the motion, as recorded (before ``place_motion``)
+    rig : "ring": the standard ``ring_rig(n, size=size)`` (radius 4 m around the origin);
+        "fit": ``rig.fit_ring_rig`` over the body's box (``rig.body_corners``) on every frame
+        of the clip at both placements, the treadmill's and the world's. The fitted rig is
+        then the same for a clip's two captures (the same views and image scale of the
+        subject, so that they compare), and it sees the body on every frame of either.
+    n : number of cameras
+    size : image (width, height)
+
+    Returns
+    -------
+    The cameras (cam0..cam{n-1}).
+    """
+    if rig not in RIGS:
+        raise ValueError(f"rig must be one of {RIGS}, got {rig!r}")
+    if rig == "ring":
+        return ring_rig(n, size=tuple(size))
+    corners = [body_corners(place_motion(clip, p)) for p in PLACEMENTS]
+    return fit_ring_rig(np.concatenate(corners), n=n, size=size)
+
+
+def warn_out_of_view(cameras: list[Camera], placed: Motion, where: str, first: int = 0) -> None:
+    """Log a warning when the body's box (``rig.body_corners``) leaves a camera's image.
+
+    A camera that does not see a voxel does not carve it (recon/hull.py): on those frames the
+    hull is carved by fewer views and grows towards them ("the hull touches the volume's
+    boundary" later). ``first``: the motion's frame index of ``placed``'s frame 0.
+    """
+    seen = view_margin(cameras, body_corners(placed)).min(axis=2) >= 0  # (cameras, frames)
+    if seen.all():
+        return
+    frames = np.flatnonzero(~seen.all(axis=0)) + first
+    names = [c.name for c, s in zip(cameras, seen) if not s.all()]
+    log.warning("%s: the box around the subject's body (joints + %g m) leaves the image of "
+                "camera(s) %s on %d of %d frames "
+                "(%d-%d); the hull is carved by fewer views there: a rig fitted to the motion "
+                "(synth --rig fit) sees it", where, BODY_PAD, ", ".join(names), len(frames), len(placed),
+                frames[0], frames[-1])
+
+
 def _frame_range(frames, n: int) -> range:
     if frames is None:
         return range(n)
@@ -96,6 +146,8 @@ def synthesize_capture(
     studio: StudioConfig | None = None,
     video: str | None = None,
     overwrite: bool = False,
+    rig: str = "ring",
+    n_cameras: int = 8,
 ) -> Path:
     """Render a motion in the synthetic studio and write it as a capture directory.
 
@@ -103,7 +155,8 @@ def synthesize_capture(
     ----------
     motion : Motion on the canonical skeleton; resampled to ``fps`` when its rate differs
     out_dir : the capture directory (must not exist unless ``overwrite``)
-    cameras : the rig; default ``ring_rig(8, size=size)`` (given cameras keep their own sizes)
+    cameras : the rig (given cameras keep their own sizes); default ``studio_rig(clip, rig,
+        n_cameras, size)``
     size : (width, height) of the default rig
     fps : capture frame rate
     frames : which frames of the (resampled) motion to capture: a slice, range or (start, stop)
@@ -116,11 +169,19 @@ def synthesize_capture(
     studio : the studio, lights and sensor (default ``StudioConfig()``)
     video : None (PNG sequences) or ".avi" / ".mp4" (one video file per camera)
     overwrite : replace an existing capture (atomically, once the new one is complete)
+    rig : the default rig (``studio_rig``): "ring" (the standard ring) or "fit" (a ring fitted
+        to the captured frames of the clip, the same at either placement); only without
+        ``cameras``. A warning says when the body leaves a camera's image.
+    n_cameras : the number of cameras of the default rig
 
     Returns
     -------
     Path of the capture directory.
     """
+    if rig not in RIGS:
+        raise ValueError(f"rig must be one of {RIGS}, got {rig!r}")
+    if cameras is not None and rig != "ring":
+        raise ValueError(f"rig={rig!r} makes the cameras; give cameras or a rig, not both")
     out = Path(out_dir)
     sweep_stale(out.parent)  # the temp folders of a killed synth
     if out.exists() and not overwrite:
@@ -134,7 +195,8 @@ def synthesize_capture(
     span = _frame_range(frames, len(motion))
     clip = motion.slice(span.start, span.stop)
     placed = place_motion(clip, placement)
-    cams = ring_rig(8, size=tuple(size)) if cameras is None else list(cameras)
+    cams = studio_rig(clip, rig, n_cameras, size) if cameras is None else list(cameras)
+    warn_out_of_view(cams, placed, str(out), span.start)
     body = BodyModel(placed.skeleton, body_shape)
     renderer = StudioRenderer(cams, studio, seed=seed)
     meta = {
@@ -142,6 +204,7 @@ def synthesize_capture(
             "source": motion.name,
             "frames": [span.start, span.stop],
             "placement": placement,
+            "rig": "given" if cameras is not None else rig,
             "seed": int(seed),
             "studio": asdict(studio),
             "body": asdict(body_shape),
