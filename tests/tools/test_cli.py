@@ -291,6 +291,30 @@ def test_synth_onto_an_existing_capture_is_refused_before_rendering(tiny, capsys
     assert sorted(p.name for p in (root / "walk").iterdir()) == before
 
 
+def test_synth_rig_fit_gives_both_placements_one_rig_that_sees_the_walk(tmp_path, capsys):
+    # the last frames of a 1.5 s procedural walk, 1.8 m from the origin at world placement:
+    # the fitted ring sees every joint with its margin (and warns of nothing: stderr stays
+    # empty under -q), and the treadmill and world captures share the calibration
+    from hulltrack.tools.io.capture import Capture
+    from hulltrack.tools.studio.rig import VIEW_MARGIN, view_margin
+
+    caps = {}
+    for placement in ("treadmill", "world"):
+        out = tmp_path / placement
+        code, stdout, err = _run(capsys, [
+            "synth", "--motion", "walk", "--frames-per-action", "45", "--frames", "42:45",
+            "--size", "80x60", "--cameras", "4", "--placement", placement, "--rig", "fit",
+            "--out", str(out), "-q"])
+        assert code == 0 and stdout == f"{out}\n" and err == ""
+        caps[placement] = Capture.open(out)
+        assert caps[placement].meta["synthetic"]["rig"] == "fit"
+    assert ((tmp_path / "treadmill" / "calibration.json").read_text()
+            == (tmp_path / "world" / "calibration.json").read_text())
+    world = caps["world"]
+    assert len(world.cameras) == 4 and world.cameras[0].size == (80, 60)
+    assert view_margin(world.cameras, world.motion().positions()).min() >= VIEW_MARGIN
+
+
 def test_train_opens_every_capture_before_working_on_any(tiny, tmp_path, capsys):
     root, _ = tiny
     missing = tmp_path / "no_capture"
