@@ -3,10 +3,10 @@
 The standard ring (``recon.camera.ring_rig``: 8 cameras, radius 4 m around (0, 0, 0.9), 50
 degrees horizontal field of view) covers a subject on a treadmill at the origin. A clip
 synthesized with ``placement="world"`` moves as it was recorded, and can leave that ring's
-views: CMU 09_12 walks to within 0.6 m of cam0 and out of the others' images. A camera that
-does not see a voxel does not vote on it (recon/hull.py), so there the hull is carved by fewer
-views, grows towards the cameras that miss the body and touches the carving volume's
-boundary. That is a studio too small for its motion, not a tracking problem: a real studio
+views: CMU 09_12 walks 4.4 m along x, and seven of the eight cameras lose a joint out of
+their images on 8-115 of its first 200 frames. A camera that does not see a voxel does not
+vote on it (recon/hull.py), so there the hull is carved by fewer views, grows towards the
+cameras that miss the body and touches the carving volume's boundary. That is a studio too small for its motion, not a tracking problem: a real studio
 designs its rig around its capture area. ``fit_ring_rig`` does the same for the synthetic
 studio: it centres the ring on the area the body covers and widens it until every camera sees
 the body on every frame, with a margin.

@@ -108,10 +108,9 @@ def warn_out_of_view(cameras: list[Camera], placed: Motion, where: str, first: i
     frames = np.flatnonzero(~seen.all(axis=0)) + first
     names = [c.name for c, s in zip(cameras, seen) if not s.all()]
     log.warning("%s: the box around the subject's body (joints + %g m) leaves the image of "
-                "camera(s) %s on %d of %d frames "
-                "(%d-%d); the hull is carved by fewer views there: a rig fitted to the motion "
-                "(synth --rig fit) sees it", where, BODY_PAD, ", ".join(names), len(frames), len(placed),
-                frames[0], frames[-1])
+                "camera(s) %s on %d of %d frames (%d-%d); the hull is carved by fewer views "
+                "there: a rig fitted to the motion (synth --rig fit) sees it", where, BODY_PAD,
+                ", ".join(names), len(frames), len(placed), frames[0], frames[-1])
 
 
 def _frame_range(frames, n: int) -> range:
