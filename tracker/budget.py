@@ -172,6 +172,7 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
               / np.linalg.norm(u, axis=2, keepdims=True))
         C = np.concatenate([X, (X[:, None] + r * u).reshape(-1, X.shape[1])])
         cands.append(torch.as_tensor(C, dtype=ssm.dtype, device=ssm.device))
+    scorers = [m.obs.at_points(c) for m, c in zip(ssm.models, cands)]  # one solve a model
     F = np.asarray(features, dtype=np.float64)
     poses = np.full((len(F), N_JOINTS * 3), np.nan)
     model = np.full(len(F), -1, dtype=np.int64)
@@ -179,7 +180,7 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
         if not observation_ok(f):
             continue
         best = [(float(lc.max()), int(lc.argmax())) for lc in
-                (m.obs.log_c(c, f, *config.eq1_weights) for m, c in zip(ssm.models, cands))]
+                (sc.log_c(f, *config.eq1_weights) for sc in scorers)]
         k = int(np.argmax([b[0] for b in best]))
         if not np.isfinite(best[k][0]):
             continue

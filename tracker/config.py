@@ -35,6 +35,9 @@ ACTION_LABELS = ("pose", "model")
 HEADINGS = ("fixed", "track")
 """Whether the subject's heading is tracked (``TrackerConfig.heading``, ``tracker.heading``)."""
 
+JUMP_MODELS = ("selected", "all")
+"""Whose particles may take an evidence jump (``TrackerConfig.jump_models``)."""
+
 ESTIMATES = ("selected", "mixture")
 """Step 4's pose (``TrackerConfig.estimate``)."""
 
@@ -151,6 +154,21 @@ class TrackerConfig:
         a loss.
     refine_prior : the refinement's Gaussian precision, in units of the particles' own
         spread (larger: stay nearer the weighted mean).
+    jump_share : step 2's evidence jumps (``BankStateSpace.evidence_jumps``): the probability
+        that a particle jumps, after its drift and diffusion, to a training latent of its own
+        model drawn in proportion to Eq. 1 on the current frame (plus Eq. 2's diffusion), a
+        data-driven proposal. 0 (the default, the paper's): the dynamics alone. Measured on
+        the checks of ``sharpness`` (M5, 200 particles, seeds 0-2; 13_31 seeds 0-7; the demo
+        seeds 0-4 at 500): 0 -> 0.2 with ``jump_models="selected"``: four cross-subject
+        clips 69.6 -> 66.0 mm (M3 70.3 -> 67.4, M4 67.3 -> 65.3), 13_31 window 189.5 ->
+        189.8 mm with M5's selection away from transitions 94 -> 85 % (M4 326 -> 273 mm),
+        demo 13.5 -> 13.2 mm; with "all", 0.1: clips 66.8, 13_31 193.2 mm and selection
+        63 %. Off by default: it helps M3 and M4 as much as M5, and it costs M5 the right
+        action on the one real-transition check: a model whose particles jump to its own
+        best poses on every frame explains any frame, so it holds on when the action
+        changes.
+    jump_models : "selected" (step 4's last selected model: the other models keep the
+        evidence of their dynamics) | "all".
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -183,6 +201,8 @@ class TrackerConfig:
     min_share: float = 0.2
     refine_steps: int = 0
     refine_prior: float = 1.0
+    jump_share: float = 0.0
+    jump_models: str = "selected"
     dtype: str = "float32"
     device: str = "cpu"
     num_threads: int | None = 1
@@ -198,7 +218,8 @@ class TrackerConfig:
         for name, allowed in (("portal_rule", PORTAL_RULES), ("switch_score", SWITCH_SCORES),
                               ("spread_samples", SPREAD_SAMPLES),
                               ("model_mass", MODEL_MASSES), ("estimate", ESTIMATES),
-                              ("action_label", ACTION_LABELS), ("heading", HEADINGS)):
+                              ("action_label", ACTION_LABELS), ("heading", HEADINGS),
+                              ("jump_models", JUMP_MODELS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:
@@ -215,6 +236,8 @@ class TrackerConfig:
         if self.refine_steps < 0 or not (self.refine_prior > 0 and np.isfinite(self.refine_prior)):
             raise ValueError(f"refine_steps must be >= 0 and refine_prior finite and > 0, got "
                              f"{self.refine_steps}, {self.refine_prior}")
+        if not (0 <= self.jump_share <= 1):
+            raise ValueError(f"jump_share must be in [0, 1], got {self.jump_share}")
         if self.num_threads is not None and self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1 or None, got {self.num_threads}")
         if not self.switch_ratio > 1 or self.switch_window < 3:

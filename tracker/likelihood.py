@@ -30,6 +30,7 @@ import torch
 __all__ = [
     "W_O",
     "W_V",
+    "FixedPointLikelihood",
     "ModelLikelihood",
     "log_likelihood",
     "log_sum_exp",
@@ -229,6 +230,11 @@ class ModelLikelihood:
         logc = (-w_v * var[:, None] - w_o * d2).double().cpu().numpy() - w_o * c_perp[None, :]
         return np.where(np.isfinite(logc), logc, -np.inf)
 
+    def at_points(self, x: torch.Tensor) -> FixedPointLikelihood:
+        """Eq. 1 at fixed latent points ``x`` (N, d) of this model, for any frame: the kernel
+        and the triangular solve are done once here (``FixedPointLikelihood``)."""
+        return FixedPointLikelihood(self, x)
+
     def _solve(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """v = L^{-1} k(X, x) (N, P) and the variance 1 - |v|^2 (P,) of the fused form."""
         x = x.to(dtype=self.dtype)
@@ -238,6 +244,43 @@ class ModelLikelihood:
         k = torch.exp(sq.clamp_min(0.0) * self.neg_half_inv_l2)  # (N, P) unit-amplitude RBF
         v = torch.linalg.solve_triangular(self.L, k, upper=False)
         return v, (1.0 - (v * v).sum(0)).clamp(0.0, 1.0)
+
+
+class FixedPointLikelihood:
+    """Eq. 1 at N fixed latent points of one model (``ModelLikelihood.at_points``).
+
+    The points' projections v^T U S (N, r) and variances (N,) are computed once, so a frame
+    costs N r (a frame's g is cached by the model, as for ``ModelLikelihood.log_c``); for the
+    evidence jumps of step 2 (``tracker.state_space.BankStateSpace.evidence_jumps``), which
+    score every training latent of every model on every frame.
+    """
+
+    def __init__(self, obs: ModelLikelihood, x: torch.Tensor) -> None:
+        self.obs = obs
+        x = torch.as_tensor(x).to(dtype=obs.dtype, device=obs.device)
+        if obs.fused:
+            v, self.var = obs._solve(x)
+            self.proj = v.T @ obs.B  # (N, r)
+        else:
+            self.proj, self.var = obs.mean_and_variance(x)  # (N, F) predicted features
+
+    def log_c(self, f: np.ndarray, w_v: float = W_V, w_o: float = W_O) -> np.ndarray:
+        """(N,) float64 log c of Eq. 1 at the points for the frame ``f`` (F,), or its best
+        over S candidate observations ``f`` (S, F) (as ``ModelLikelihood.log_c``)."""
+        f = np.asarray(f)
+        if self.obs.fused:
+            g, c_perp = self.obs._frame(f)
+        else:
+            g = torch.as_tensor(f, dtype=self.proj.dtype, device=self.proj.device)
+            c_perp = 0.0 if f.ndim == 1 else np.zeros(len(f))
+        if f.ndim == 1:
+            d2 = (self.proj - g).square().sum(1)
+            logc = (-w_v * self.var - w_o * d2).double().cpu().numpy() - w_o * c_perp
+        else:
+            d2 = torch.cdist(self.proj, g).square()
+            logc = ((-w_v * self.var[:, None] - w_o * d2).double().cpu().numpy()
+                    - w_o * np.asarray(c_perp)[None, :]).max(axis=1)
+        return np.where(np.isfinite(logc), logc, -np.inf)
 
 
 def _latent_dim(pred: Any) -> int:

@@ -23,6 +23,10 @@ Decisions (NOTES.md **decide** points owned here)
 - Portal target: the particle is put exactly at the portal's target latent (the latent point
   in n of the corresponding path pose, see motion/bank.py); diffusion at the next frame moves
   it on. Only M4 / M5 use portals; the candidate test runs on the particles after diffusion.
+- Evidence jumps (``jump_share``, off by default): after step 2's moves, a share of the
+  particles (of the last selected model, or of every model) jumps to training latents of its
+  own model drawn by Eq. 1 on the frame (``BankStateSpace.evidence_jumps``), a data-driven
+  proposal that is part of the transition model, so step 3's weights stay Eq. 1.
 - Lost track: a frame whose raw feature is non-finite or all zero (occlusion, an empty hull)
   carries no observation: the particles are re-spread, the frame is flagged (``respread``,
   ``observed = False``), every particle gets the uninformative log c = 0 (so the model scores
@@ -190,6 +194,10 @@ class MultiModelFilter:
             x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng, counts=counts)
             if ssm.portals and held is None:
                 x, mid = ssm.portal_moves(x, mid, rng, f)
+            if self.config.jump_share > 0:
+                only = (self.selected if self.config.jump_models == "selected"
+                        and self.selected >= 0 else None)
+                x, _ = ssm.evidence_jumps(x, mid, f, rng, only=only)
         logc = self._log_weight(x, mid, f)
         if not np.isfinite(logc).any():
             if switch is not None:

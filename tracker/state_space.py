@@ -100,6 +100,8 @@ class LatentModel:
         real = np.flatnonzero(~synth) if config.spread_samples == "real" else np.arange(self.n)
         self.spread_rows = real if len(real) else np.arange(self.n)
         self.obs = ModelLikelihood(self.pred, dtype, device)
+        self.jump_targets = (self.obs.at_points(self.X[torch.as_tensor(self.spread_rows)])
+                             if config.jump_share > 0 else None)
         # set by BankStateSpace: the portal targets as a tensor, and their variance s_n^2 in
         # the target model (zero when the state space does not move particles)
         self.portal_latent = torch.as_tensor(self.portal_latent_np, dtype=dtype, device=device)
@@ -346,6 +348,40 @@ class BankStateSpace:
             x[rows] = m.portal_latent[torch.as_tensor(nn[go], device=self.device)]
             mid[lo + go] = target[go]
         return self.sort(x, mid)
+
+    def evidence_jumps(self, x: torch.Tensor, mid: np.ndarray, f: np.ndarray,
+                       rng: np.random.Generator, only: int | None = None
+                       ) -> tuple[torch.Tensor, np.ndarray]:
+        """Step 2's evidence jumps (``config.jump_share``), a data-driven proposal: each
+        particle (of model ``only``, or of every model), with probability ``jump_share``,
+        jumps within its model to one of the model's own training latents (``spread_rows``),
+        drawn in proportion to Eq. 1 on the frame ``f`` (F,) or its best turn (S, F), plus
+        Eq. 2's diffusion. The models' particle counts do not change.
+
+        The jump is part of the transition model (as the heading filter's ``heading_jump``),
+        so step 3's weights stay Eq. 1: a particle that the dynamics carried away from what
+        the frame shows comes back without a re-spread. Returns (x, jumped (P,) bool).
+        """
+        jump = rng.random(len(mid)) < self.config.jump_share
+        if only is not None:
+            jump &= mid == only
+        if not jump.any():
+            return x, jump
+        x = x.clone()
+        b = self.bounds(mid)
+        for k, m in enumerate(self.models):
+            rows = b[k] + np.flatnonzero(jump[b[k]:b[k + 1]])
+            if rows.size == 0:
+                continue
+            W, _ = normalize_log_weights(m.jump_targets.log_c(f, *self.config.eq1_weights))
+            if W is None:
+                jump[rows] = False
+                continue
+            pick = m.spread_rows[rng.choice(len(W), size=rows.size, p=W)]
+            noise = rng.standard_normal((rows.size, self.d)) * self.sigma[k]
+            x[torch.as_tensor(rows, device=self.device)] = torch.as_tensor(
+                m.X_np[pick] + noise, dtype=self.dtype, device=self.device)
+        return x, jump
 
     # -- step 3 ----------------------------------------------------------------------------
 
