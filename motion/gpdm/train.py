@@ -183,22 +183,27 @@ def active_columns(Y: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
 
 
 def principal_scores(Yc: np.ndarray, rank: int) -> tuple[np.ndarray, float]:
-    """(N, r) first principal scores U_r S_r of centred data Yc (N, D), r = min(rank, N, D),
-    and the fraction of the total variance they keep.
+    """(N, r) first principal scores U_r S_r of centred data Yc (N, D), r = min(rank, N, D)
+    less the components without variance, and the fraction of the total variance they keep.
 
     From the eigendecomposition of the smaller Gram matrix (Yc Yc^T or Yc^T Yc), deterministic;
     the signs are arbitrary (the objective is invariant to the sign of an output column).
+    Centred data of N rows has rank N - 1 at most: a component whose eigenvalue is below 1e-10
+    of the largest is rounding, and a constant output column would leave the feature GP's
+    noise variance unbounded below (the objective -inf), so it is dropped.
     """
     n, dim = Yc.shape
     r = min(rank, n, dim)
     total = float(np.sum(Yc * Yc))
     if n <= dim:
         w, U = np.linalg.eigh(Yc @ Yc.T)
-        order = np.argsort(w)[::-1][:r]
-        scores = U[:, order] * np.sqrt(np.clip(w[order], 0.0, None))
     else:
         w, V = np.linalg.eigh(Yc.T @ Yc)
-        order = np.argsort(w)[::-1][:r]
+    order = np.argsort(w)[::-1][:r]
+    order = order[w[order] > 1e-10 * max(float(w[order[0]]), 0.0)] if len(order) else order
+    if n <= dim:
+        scores = U[:, order] * np.sqrt(np.clip(w[order], 0.0, None))
+    else:
         scores = Yc @ V[:, order]
     kept = float(np.clip(w[order], 0.0, None).sum()) / total if total > 0 else 1.0
     return scores, kept

@@ -310,13 +310,24 @@ def test_principal_scores_keep_the_gram_matrix_on_both_routes(rng, n, dim):
     Yc = rng.standard_normal((n, dim)) * np.linspace(3.0, 0.1, dim)
     Yc -= Yc.mean(0)
     full, kept = train_mod.principal_scores(Yc, max(n, dim))
-    assert full.shape == (n, min(n, dim)) and kept == pytest.approx(1.0)
+    # centred rows span n - 1 dimensions at most: the null component is dropped
+    assert full.shape == (n, min(n - 1, dim)) and kept == pytest.approx(1.0)
     np.testing.assert_allclose(full @ full.T, Yc @ Yc.T, atol=1e-9 * np.abs(Yc @ Yc.T).max())
     low, kept3 = train_mod.principal_scores(Yc, 3)
     s = np.linalg.svd(Yc, compute_uv=False)
     assert low.shape == (n, 3)
     np.testing.assert_allclose(np.sort(np.linalg.norm(low, axis=0))[::-1], s[:3], rtol=1e-9)
     assert kept3 == pytest.approx(float(np.sum(s[:3] ** 2) / np.sum(s**2)), rel=1e-9)
+
+
+def test_feature_rank_above_the_frames_rank_trains():
+    """A rank above what N centred frames span (N - 1) keeps the N - 1 scores that carry
+    variance, and the objective stays finite (a null score column made it -inf)."""
+    P, F = feature_data()
+    n = 20
+    model, rep = fit_gpdm([P[:n]], [F[:n]], GPDMConfig(max_iter=5, feature_rank=n + 5))
+    assert rep["objective_feature_dims"] == n - 1
+    assert math.isfinite(rep["objective"]) and rep["feature_variance_kept"] == pytest.approx(1.0)
 
 
 def test_feature_rank_trains_on_scores_but_the_model_keeps_every_feature():
