@@ -30,6 +30,11 @@ Decisions
   feature_weight * D_P / r; its cost per evaluation drops from O(N^2 D_V) to O(N^2 r). The
   fitted model (``GPDM.build``) still holds every feature column, so f_O^V and the tracker's
   Eq. 1 distance are in the full feature space; only X and the hyper-parameters learnt differ.
+  It is not the same objective at full rank: the objective profiles one scale per feature
+  column (Wang et al.'s closed-form W), which a rotation to principal scores does not keep,
+  and lambda_V weighs the r scores as D_V columns. Measured on tracking (the tuning spec's
+  quick banks, M5, seeds 0-2: four cross-subject clips 69.6 mm with every feature, 76.0 at
+  rank 32, 122.8 at rank 128), it costs accuracy: off.
 - NaN guard: an evaluation that fails (non-finite value or a failed Cholesky) stops the
   optimization; the best finite point seen is kept and the report says ``stopped: "nan"``.
 """
