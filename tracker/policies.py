@@ -26,7 +26,7 @@ import torch
 from hulltrack.tracker.config import TrackerConfig
 from hulltrack.tracker.likelihood import normalize_log_weights
 from hulltrack.tracker.methods import MethodSpec
-from hulltrack.tracker.state_space import BankStateSpace
+from hulltrack.tracker.state_space import BankStateSpace, model_bounds
 
 __all__ = [
     "ArgmaxScore",
@@ -156,7 +156,7 @@ class MarkovModelMass:
         """(M,) particle counts of the next frame from the last frame's log weights ``logw``
         (prior + log c, pruned): the masses are predicted by the switching prior and the
         counts follow them above the floor (largest remainders)."""
-        b = np.searchsorted(mid, np.arange(self.M + 1), side="left")
+        b = model_bounds(mid, self.M)
         logm = np.array([normalize_log_weights(logw[b[k]:b[k + 1]])[1] for k in range(self.M)])
         pi, _ = normalize_log_weights(logm)
         if pi is None:
@@ -201,7 +201,7 @@ class Pruning:
         if not self.per_model or mid is None:
             logw[logw < np.max(logw) + np.log(self.ratio)] = -np.inf
             return
-        b = np.searchsorted(mid, np.arange(int(mid.max(initial=-1)) + 2), side="left")
+        b = model_bounds(mid, int(mid.max(initial=-1)) + 1)
         for lo, hi in itertools.pairwise(b):
             if hi > lo:
                 seg = logw[lo:hi]

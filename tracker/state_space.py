@@ -36,7 +36,7 @@ from hulltrack.tracker.protocols import ActionModelLike, BankLike
 from hulltrack.tracker.refine import refine_latent
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["BankStateSpace", "LatentModel", "median_step"]
+__all__ = ["BankStateSpace", "LatentModel", "median_step", "model_bounds"]
 
 
 def _np(a: Any) -> np.ndarray:
@@ -50,6 +50,12 @@ def median_step(X: np.ndarray) -> float:
     motion moves in a model's latent space; 0.0 with fewer than two latents."""
     steps = np.linalg.norm(np.diff(np.asarray(X), axis=0), axis=1)
     return float(np.median(steps)) if len(steps) else 0.0
+
+
+def model_bounds(mid: np.ndarray, n_models: int) -> np.ndarray:
+    """(n_models + 1,) slice bounds of each model's particles in the sorted ``mid``: model
+    k's particles are ``mid[b[k]:b[k + 1]]``."""
+    return np.searchsorted(mid, np.arange(n_models + 1), side="left")
 
 
 def _call(fn: Callable, x: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
@@ -181,8 +187,8 @@ class BankStateSpace:
     # -- particle layout -------------------------------------------------------------------
 
     def bounds(self, mid: np.ndarray) -> np.ndarray:
-        """(M+1,) slice bounds of each model's particles (mid sorted)."""
-        return np.searchsorted(mid, np.arange(self.M + 1), side="left")
+        """(M+1,) slice bounds of each model's particles (mid sorted, ``model_bounds``)."""
+        return model_bounds(mid, self.M)
 
     def sort(self, x: torch.Tensor, mid: np.ndarray) -> tuple[torch.Tensor, np.ndarray]:
         """x, mid ordered by model (stable: the order within a model is kept)."""
