@@ -118,10 +118,14 @@ class TrackerConfig:
         stays at 65-66 mm either way (issue 11 §5, docs/results).
     switch_rate : "markov": the prior probability per frame of leaving the current action
         (spread evenly over the other models). It bounds every predicted mass below, so a
-        switch needs about log((1 - rate) / rate) nats of evidence. Chosen on the demo
+        switch needs about log((1 - rate) / rate) nats of evidence. First chosen on the demo
         (seeds 0-4, with ``estimate="mixture"``, M5 RMS): 0.02: 17.1 mm, 0.05: 16.0, 0.1:
-        13.6, 0.2: 13.3, 0.3: 13.0; 0.2 is the middle of the flat range (a "rare switch"
-        prior such as 0.02 makes the switch lag the transition by ~10 frames).
+        13.6, 0.2: 13.3, 0.3: 13.0 (a "rare switch" prior such as 0.02 makes the switch lag
+        the transition by ~10 frames). 0.1 since the evidence jumps (``jump_share``): on the
+        real-transition window of 13_31 (seeds 0-7, without jumps) 0.05 / 0.1 / 0.2 / 0.3
+        name the right action away from transitions on 100 / 95 / 94 / 89 % of frames at
+        191.2 / 191.6 / 189.5 / 191.7 mm, and with jumps 0.1 keeps it at 96 % (188.4 mm),
+        where 0.2 falls to 85 %; the demo stays at 13.3 mm.
     min_share : "markov": each model keeps at least ceil(min_share * n_particles / M)
         particles after resampling (the rest follow the masses), so that a model can show
         that the subject changed action before portal hops bring particles to it.
@@ -157,16 +161,19 @@ class TrackerConfig:
     jump_share : step 2's evidence jumps (``BankStateSpace.evidence_jumps``): the probability
         that a particle jumps, after its drift and diffusion, to a training latent of its own
         model drawn in proportion to Eq. 1 on the current frame (plus Eq. 2's diffusion), a
-        data-driven proposal. 0 (the default, the paper's): the dynamics alone. Measured on
-        the checks of ``sharpness`` (M5, 200 particles, seeds 0-2; 13_31 seeds 0-7; the demo
-        seeds 0-4 at 500): 0 -> 0.2 with ``jump_models="selected"``: four cross-subject
-        clips 69.6 -> 66.0 mm (M3 70.3 -> 67.4, M4 67.3 -> 65.3), 13_31 window 189.5 ->
-        189.8 mm with M5's selection away from transitions 94 -> 85 % (M4 326 -> 273 mm),
-        demo 13.5 -> 13.2 mm; with "all", 0.1: clips 66.8, 13_31 193.2 mm and selection
-        63 %. Off by default: it helps M3 and M4 as much as M5, and it costs M5 the right
-        action on the one real-transition check: a model whose particles jump to its own
-        best poses on every frame explains any frame, so it holds on when the action
-        changes.
+        data-driven proposal; 0 is the paper's (the dynamics alone). The error budget showed
+        the filter losing within the right model (the oracle-selection track above the
+        feature optimum) where the dynamics carry the particles off what the frame shows.
+        Chosen on the checks of ``sharpness`` (M5, 200 particles, seeds 0-2; 13_31 seeds
+        0-7; the demo seeds 0-4 at 500 particles), RMS mm and M5's selection away from
+        transitions on 13_31: without jumps (switch rate 0.2): four cross-subject clips
+        69.6, 13_31 189.5 (94 %), demo 13.5; 0.2 with ``jump_models="selected"``: 66.0,
+        189.8 (85 %), 13.2; the same with ``switch_rate`` 0.1 (the defaults): 65.7, 188.4
+        (96 %), 13.3. With "all", 0.1: 66.8, 193.2 (63 %): a model whose particles jump to
+        its own best poses on every frame explains any frame, so every model's mass looks
+        alike. M3 and M4 gain too (clips 70.3 -> 67.4 and 67.3 -> 65.3 mm; M4 on 13_31 326
+        -> 273 mm). Not with ``heading="track"`` (``tracker.smc``): a jump to the best pose
+        at a wrong heading explains that heading, and the heading filter never leaves it.
     jump_models : "selected" (step 4's last selected model: the other models keep the
         evidence of their dynamics) | "all".
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
@@ -197,11 +204,11 @@ class TrackerConfig:
     heading: str = "fixed"
     heading_window: int = 2
     heading_jump: float = 1e-3
-    switch_rate: float = 0.2
+    switch_rate: float = 0.1
     min_share: float = 0.2
     refine_steps: int = 0
     refine_prior: float = 1.0
-    jump_share: float = 0.0
+    jump_share: float = 0.2
     jump_models: str = "selected"
     dtype: str = "float32"
     device: str = "cpu"

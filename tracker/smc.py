@@ -26,7 +26,10 @@ Decisions (NOTES.md **decide** points owned here)
 - Evidence jumps (``jump_share``, off by default): after step 2's moves, a share of the
   particles (of the last selected model, or of every model) jumps to training latents of its
   own model drawn by Eq. 1 on the frame (``BankStateSpace.evidence_jumps``), a data-driven
-  proposal that is part of the transition model, so step 3's weights stay Eq. 1.
+  proposal that is part of the transition model, so step 3's weights stay Eq. 1. Not with a
+  tracked heading: a jump to the best pose at a wrong heading explains that heading, and the
+  heading filter then never leaves it (the heading tests' subject led astray by 180 degrees
+  stayed 98 degrees off with jumps, 0.2 without).
 - Lost track: a frame whose raw feature is non-finite or all zero (occlusion, an empty hull)
   carries no observation: the particles are re-spread, the frame is flagged (``respread``,
   ``observed = False``), every particle gets the uninformative log c = 0 (so the model scores
@@ -194,7 +197,7 @@ class MultiModelFilter:
             x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng, counts=counts)
             if ssm.portals and held is None:
                 x, mid = ssm.portal_moves(x, mid, rng, f)
-            if self.config.jump_share > 0:
+            if self.config.jump_share > 0 and self.heading is None:
                 only = (self.selected if self.config.jump_models == "selected"
                         and self.selected >= 0 else None)
                 x, _ = ssm.evidence_jumps(x, mid, f, rng, only=only)

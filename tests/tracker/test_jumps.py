@@ -97,19 +97,33 @@ def test_only_the_selected_models_particles_jump(share, seed):
     assert np.array_equal(moved, jumped)
 
 
-def test_no_jumps_at_zero_and_the_seed_gives_the_track(fake):
-    """jump_share 0 is the filter without jumps (the same draws); with jumps the same seed
-    gives the same track, and a jumping filter still tracks the fake's walk -> jog -> walk."""
+def test_jumps_change_the_track_and_the_seed_gives_it(fake):
+    """The default jumps move the track off the dynamics-only one; with jumps the same seed
+    gives the same track, and a jumping filter still names the fake's walk -> jog -> walk."""
     bank, F, labels, poses = fake
-    a = track(bank, F, "M5", TrackerConfig(n_particles=150, dtype="float64"), seed=4)
-    b = track(bank, F, "M5", TrackerConfig(n_particles=150, dtype="float64", jump_share=0.0),
+    a = track(bank, F, "M5", TrackerConfig(n_particles=150, dtype="float64", jump_share=0.0),
               seed=4)
-    assert_same_track(a, b)
-    cfg = TrackerConfig(n_particles=150, dtype="float64", jump_share=0.3)
+    cfg = TrackerConfig(n_particles=150, dtype="float64")
+    assert cfg.jump_share > 0
     c, d = track(bank, F, "M5", cfg, seed=4), track(bank, F, "M5", cfg, seed=4)
     assert_same_track(c, d)
+    assert not np.array_equal(a.poses, c.poses)
     names = np.asarray(c.model_names)[c.selected]
     assert np.mean(names == np.asarray(labels)) > 0.8
+
+
+def test_no_jumps_with_a_tracked_heading():
+    """With ``heading="track"`` the jumps are off (``tracker.smc``): the track is that of
+    jump_share 0, bit for bit."""
+    from tests.tracker.test_heading import VOLUME_DIM
+    from tests.tracker.fakes import fake_sequence
+
+    bank = fake_bank(F=VOLUME_DIM)
+    F, _, _ = fake_sequence(bank, [("walk", 20), ("jog", 20)])
+    runs = [track(bank, F, "M5", TrackerConfig(n_particles=100, heading="track", jump_share=j),
+                  seed=2) for j in (0.0, 0.5)]
+    for k in ("poses", "heading", "selected"):
+        np.testing.assert_array_equal(getattr(runs[0], k), getattr(runs[1], k))
 
 
 @pytest.mark.parametrize("bad", [{"jump_share": -0.1}, {"jump_share": 1.01},
