@@ -131,6 +131,20 @@ def test_writer_checks_images(tmp_path, cams):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_an_image_that_cannot_be_written_names_the_file_and_the_free_space(tmp_path, cams,
+                                                                        monkeypatch):
+    """OpenCV's imwrite says only False (a full disk, here faked): the error names the file
+    and the room left on its disk, and nothing is left half-written."""
+    from hulltrack.tools.io import capture as capture_mod
+
+    monkeypatch.setattr(capture_mod.cv2, "imwrite", lambda *a, **k: False)
+    img = np.zeros((SIZE[1], SIZE[0], 3), np.uint8)
+    with pytest.raises(OSError, match=r"000000\.png: could not be written \(\d+ MB free on its disk\)"):
+        with CaptureWriter(tmp_path / "cap", cams, 30.0) as w:
+            w.write_frame(0, {c.name: img for c in cams})
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_existing_directory_needs_overwrite(tmp_path, cams):
     root = tmp_path / "cap"
     _write(root, cams, n_frames=2)

@@ -410,6 +410,14 @@ class Capture:
         return folder
 
 
+def _free_space(folder: Path) -> str:
+    """'N MB free on its disk', or that the folder is gone."""
+    try:
+        return f"{shutil.disk_usage(folder).free / 1e6:.0f} MB free on its disk"
+    except OSError:
+        return f"{folder} is gone"
+
+
 class CaptureWriter:
     """Writes a capture directory atomically (context manager).
 
@@ -533,7 +541,8 @@ class CaptureWriter:
     @staticmethod
     def _imwrite(path: Path, img: np.ndarray, params: list[int]) -> None:
         if not cv2.imwrite(str(path), img, params):
-            raise OSError(f"{path}: could not be written")
+            # OpenCV gives no errno: say how much room is left, the usual cause
+            raise OSError(f"{path}: could not be written ({_free_space(path.parent)})")
 
     def _check_rgb(self, cam: str, rgb: np.ndarray, what: str) -> np.ndarray:
         if cam not in self._cam:
