@@ -23,8 +23,9 @@ Decisions (NOTES.md **decide** points owned here)
 - Portal target: the particle is put exactly at the portal's target latent (the latent point
   in n of the corresponding path pose, see motion/bank.py); diffusion at the next frame moves
   it on. Only M4 / M5 use portals; the candidate test runs on the particles after diffusion.
-- Evidence jumps (``jump_share``, off by default): after step 2's moves, a share of the
-  particles (of the last selected model, or of every model) jumps to training latents of its
+- Evidence jumps (``jump_share``, default 0.2 in the last selected model; 0: the paper's
+  dynamics alone): after step 2's moves, a share of the particles (of the last selected
+  model, or of every model) jumps to training latents of its
   own model drawn by Eq. 1 on the frame (``BankStateSpace.evidence_jumps``), a data-driven
   proposal that is part of the transition model, so step 3's weights stay Eq. 1. Not with a
   tracked heading: a jump to the best pose at a wrong heading explains that heading, and the
