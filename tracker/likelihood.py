@@ -189,17 +189,8 @@ class ModelLikelihood:
         holds S candidate observations of one frame (the hull turned by S headings,
         ``descriptors.volume.azimuth_shifts``): each particle takes its best one.
         """
-        if np.ndim(f) == 2:
-            return self.log_c_candidates(x, f, w_v, w_o).max(axis=1)
-        if not self.fused:
-            mean, var = self.mean_and_variance(x)
-            fo = torch.as_tensor(np.asarray(f), dtype=mean.dtype, device=mean.device)
-            return log_likelihood(var, mean, fo, w_v, w_o).double().cpu().numpy()
-        g, c_perp = self._frame(f)
-        v, var = self._solve(x)
-        d2 = (v.T @ self.B - g).square().sum(1)
-        logc = (-w_v * var - w_o * d2).double().cpu().numpy() - w_o * c_perp
-        return np.where(np.isfinite(logc), logc, -np.inf)
+        logc = self.scores(*self.project(x), f, w_v, w_o)
+        return logc.max(axis=1) if np.ndim(f) == 2 else logc
 
     def log_c_differentiable(self, x: torch.Tensor, f: np.ndarray, w_v: float = W_V,
                              w_o: float = W_O) -> torch.Tensor:
@@ -209,8 +200,8 @@ class ModelLikelihood:
         if not self.fused:
             raise ValueError("a differentiable Eq. 1 needs the fused GPDM predictor")
         g, c_perp = self._frame(f)
-        v, var = self._solve(x)
-        d2 = (v.T @ self.B - g).square().sum(1)
+        proj, var = self.project(x)
+        d2 = (proj - g).square().sum(1)
         return -w_v * var - w_o * (d2 + c_perp)
 
     def log_c_candidates(self, x: torch.Tensor, f: np.ndarray, w_v: float = W_V,
@@ -218,16 +209,35 @@ class ModelLikelihood:
         """(P, S) float64 log c of Eq. 1 of every particle for each of S candidate
         observations ``f`` (S, F) of one frame (normalized units); -inf where non-finite.
         One kernel and one triangular solve serve all S candidates."""
+        return self.scores(*self.project(x), f, w_v, w_o)
+
+    def project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """What Eq. 1 needs of latent points x (P, d), whatever the frame: the fused form's
+        v^T U S (P, r) or the fallback's predicted features (P, F), and sigma^2 (P,)."""
         if not self.fused:
-            mean, var = self.mean_and_variance(x)
-            fo = torch.as_tensor(np.asarray(f), dtype=mean.dtype, device=mean.device)
-            d2 = torch.cdist(mean, fo).square()
-            logc = (-w_v * var[:, None] - w_o * d2).double().cpu().numpy()
-            return np.where(np.isfinite(logc), logc, -np.inf)
-        g, c_perp = self._frame(f)
+            return self.mean_and_variance(x)
         v, var = self._solve(x)
-        d2 = torch.cdist(v.T @ self.B, g).square()  # (P, S)
-        logc = (-w_v * var[:, None] - w_o * d2).double().cpu().numpy() - w_o * c_perp[None, :]
+        return v.T @ self.B, var
+
+    def scores(self, proj: torch.Tensor, var: torch.Tensor, f: np.ndarray, w_v: float = W_V,
+               w_o: float = W_O) -> np.ndarray:
+        """Eq. 1 from ``project``'s (proj, var) for one frame f (F,): (P,), or for S candidate
+        observations f (S, F): (P, S); float64, -inf where non-finite."""
+        f = np.asarray(f)
+        if not self.fused:
+            fo = torch.as_tensor(f, dtype=proj.dtype, device=proj.device)
+            if f.ndim == 1:
+                return log_likelihood(var, proj, fo, w_v, w_o).double().cpu().numpy()
+            g, c_perp = fo, np.zeros(len(f))
+        else:
+            g, c_perp = self._frame(f)
+        if f.ndim == 1:
+            d2 = (proj - g).square().sum(1)
+            logc = (-w_v * var - w_o * d2).double().cpu().numpy() - w_o * c_perp
+        else:
+            d2 = torch.cdist(proj, g).square()  # (P, S)
+            logc = ((-w_v * var[:, None] - w_o * d2).double().cpu().numpy()
+                    - w_o * c_perp[None, :])
         return np.where(np.isfinite(logc), logc, -np.inf)
 
     def at_points(self, x: torch.Tensor) -> FixedPointLikelihood:
@@ -257,30 +267,14 @@ class FixedPointLikelihood:
 
     def __init__(self, obs: ModelLikelihood, x: torch.Tensor) -> None:
         self.obs = obs
-        x = torch.as_tensor(x).to(dtype=obs.dtype, device=obs.device)
-        if obs.fused:
-            v, self.var = obs._solve(x)
-            self.proj = v.T @ obs.B  # (N, r)
-        else:
-            self.proj, self.var = obs.mean_and_variance(x)  # (N, F) predicted features
+        self.proj, self.var = obs.project(torch.as_tensor(x).to(dtype=obs.dtype,
+                                                                device=obs.device))
 
     def log_c(self, f: np.ndarray, w_v: float = W_V, w_o: float = W_O) -> np.ndarray:
         """(N,) float64 log c of Eq. 1 at the points for the frame ``f`` (F,), or its best
         over S candidate observations ``f`` (S, F) (as ``ModelLikelihood.log_c``)."""
-        f = np.asarray(f)
-        if self.obs.fused:
-            g, c_perp = self.obs._frame(f)
-        else:
-            g = torch.as_tensor(f, dtype=self.proj.dtype, device=self.proj.device)
-            c_perp = 0.0 if f.ndim == 1 else np.zeros(len(f))
-        if f.ndim == 1:
-            d2 = (self.proj - g).square().sum(1)
-            logc = (-w_v * self.var - w_o * d2).double().cpu().numpy() - w_o * c_perp
-        else:
-            d2 = torch.cdist(self.proj, g).square()
-            logc = ((-w_v * self.var[:, None] - w_o * d2).double().cpu().numpy()
-                    - w_o * np.asarray(c_perp)[None, :]).max(axis=1)
-        return np.where(np.isfinite(logc), logc, -np.inf)
+        logc = self.obs.scores(self.proj, self.var, f, w_v, w_o)
+        return logc.max(axis=1) if np.ndim(f) == 2 else logc
 
 
 def _latent_dim(pred: Any) -> int:
