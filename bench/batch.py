@@ -52,6 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
+from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM
 from hulltrack.motion.procedural import procedural_sequence
 from hulltrack.motion.threads import torch_threads
 from hulltrack.recon.camera import ring_rig
@@ -133,7 +134,7 @@ def _results(caps: list[Path], bank: Path, particles: int) -> dict:
     for c in caps:
         cap = Capture.open(c)
         hull = pipeline.hull_entry(cap)
-        feat = pipeline.feature_entry(cap, hull, "volume", cap.cameras[0].name, "subject")
+        feat = pipeline.feature_entry(cap, hull, "volume", cap.cameras[0].name, DEFAULT_VOLUME_NORM)
         track = pipeline.default_track_path(c, bank, "M5", particles, 0)
         out[c.name] = (load_hulls(hull.file("hulls.npz")).body,
                        load_features(feat.file("features.npz")).values,

@@ -34,12 +34,15 @@ Decisions (NOTES.md "Features (Sec. 5.1)" leaves them open)
 - **Empty hull**: the all-zero feature and a ``EmptyHullWarning``. With surface voxels but no
   body voxels, the surface voxels stand in for the body.
 - **Subject normalization** (issue 11 §2, option ``scale``; None = the paper's metric
-  descriptor; the pipeline's default is "subject", ``VOLUME_NORMS``). A new subject differs in height and girth, which moves body parts across the
-  metric height bins and shifts every distance and count. With ``scale = (H, R, N)`` from
-  ``subject_scale`` (one figure per capture, from its own hulls: robust to the pose of any
-  one frame, unlike a per-frame hull height, which moves every bin when an arm is raised),
-  heights are in units of H (bins over ``SUBJECT_HEIGHT_RANGE``), distances in units of R
-  and counts in units of N. ``VOLUME_NORMS`` names the two variants ("metric", "subject").
+  descriptor; the pipeline's default is "stature", ``VOLUME_NORMS``). A new subject differs
+  in height and girth, which moves body parts across the metric height bins and shifts every
+  distance and count. With ``scale = (H, R, N)`` from ``subject_scale`` (one figure per
+  capture, from its own hulls: robust to the pose of any one frame, unlike a per-frame hull
+  height, which moves every bin when an arm is raised), heights are in units of H (bins over
+  ``SUBJECT_HEIGHT_RANGE``), distances in units of R and counts in units of N.
+  ``VOLUME_NORMS`` names the variants: "stature" (H from the top of the head, so that one
+  subject gets one scale whatever the capture's motion), "subject" (H from the hull's
+  extent) and "metric".
 """
 
 from __future__ import annotations
@@ -53,8 +56,15 @@ N_HEIGHT = 16
 N_AZIMUTH = 36
 HEIGHT_RANGE = (0.0, 2.2)
 VOLUME_DIM = 2 * N_HEIGHT * N_AZIMUTH
-VOLUME_NORMS = ("subject", "metric")
-"""The descriptor's units: "subject" (the default, issue 11 §2) or "metric" (the paper's)."""
+VOLUME_NORMS = ("stature", "subject", "metric")
+"""The descriptor's units (issue 11 §2): "stature" (the default: the subject's scale by
+``subject_scale(rule="stature")``), "subject" (the scale by ``rule="extent"``, the release of
+2026-12-22) or "metric" (the paper's)."""
+DEFAULT_VOLUME_NORM = VOLUME_NORMS[0]
+SCALE_RULES = {"stature": "stature", "subject": "extent"}
+"""The ``subject_scale`` rule of each subject-normalized entry of ``VOLUME_NORMS``."""
+COLUMN_RADIUS = 0.08
+"""Metres about the centre line within which the top of the hull is the top of the head."""
 # in units of the subject's height H: 1.3 H covers raised arms (2.2 m for a 1.7 m subject)
 SUBJECT_HEIGHT_RANGE = (0.0, 1.3)
 _SNAP = 9  # decimals (metres) the centre- and floor-relative coordinates are rounded to
@@ -86,33 +96,57 @@ def centre_line(body_pts: np.ndarray) -> np.ndarray:
     return np.median(body[:, :2], axis=0)
 
 
-def subject_scale(frames: Iterable[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float, float]:
+def subject_scale(frames: Iterable[tuple[np.ndarray, np.ndarray]], rule: str = "stature",
+                  column_radius: float = COLUMN_RADIUS) -> tuple[float, float, float]:
     """(H, R, N) of one subject's capture, for ``volume_descriptor(scale=...)``.
 
-    H: the 90th percentile over frames of the body hull's height (max z - min z: the
-    standing height, whatever the frames with bent knees); R: the median over frames of the
-    median horizontal distance of the surface voxels from the centre line (the girth); N: the
-    median number of surface voxels per frame. ``frames``: (surface_pts, body_pts) pairs;
-    empty frames are skipped.
+    ``frames``: (surface_pts, body_pts) pairs; empty frames are skipped. N is the median
+    number of surface voxels per frame. H and R by ``rule``:
+
+    - "stature" (the default): H is the 90th percentile over frames of the top of the
+      *head*, the highest body voxel within ``column_radius`` of the centre line, above the
+      lowest body voxel. One subject then gets one H whatever it does: a raised arm or hand
+      (beside the head) lifts the hull's top but not the head's. Measured on the training
+      captures of the experiment's sets (one skeleton each): the four Bandai actions of
+      take 001 get H 1.455 m on all four (by the hull's extent: 1.575-1.770 m), the six
+      13_31 segments 1.725-1.815 m (1.741-1.815 m).
+    - "extent": H is the 90th percentile over frames of the body hull's height (max z -
+      min z), the release of 2026-12-22: a capture whose subject raises an arm on most
+      frames gets a taller H than another capture of the same subject, and every height
+      bin moves.
+
+    R, by either rule, is the median over frames of the median horizontal distance of the
+    surface voxels from the centre line. (Its 10th percentile would be steadier across one
+    subject's captures, 0.138-0.175 m against 0.142-0.228 m on the 13_31 segments, but it
+    did worse on the cross-subject training checks: README, "Results".) A capture with no body voxel near the centre line on any frame falls back to the
+    hull's extent for H.
     """
-    hs, rs, ns = [], [], []
+    if rule not in ("stature", "extent"):
+        raise ValueError(f"unknown subject scale rule {rule!r}; one of ('stature', 'extent')")
+    hs, heads, rs, ns = [], [], [], []
     for surf, body in frames:
         surf = _as_points(surf, "surface_pts")
         body = surf if body is None or len(body) == 0 else _as_points(body, "body_pts")
         if len(surf) == 0:
             continue
         c = np.median(body[:, :2], axis=0)
-        hs.append(float(np.ptp(body[:, 2])))
+        z0 = float(body[:, 2].min())
+        hs.append(float(body[:, 2].max()) - z0)
+        near = np.hypot(*(body[:, :2] - c).T) < column_radius
+        if near.any():
+            heads.append(float(body[near, 2].max()) - z0)
         rs.append(float(np.median(np.hypot(*(surf[:, :2] - c).T))))
         ns.append(float(len(surf)))
     if not hs:
         raise ValueError("subject_scale: every frame's hull is empty")
-    return (float(np.percentile(hs, 90)), float(np.median(rs)), float(np.median(ns)))
+    h = hs if rule == "extent" or not heads else heads
+    return (float(np.percentile(h, 90)), float(np.median(rs)), float(np.median(ns)))
 
 
 def norm_kwargs(volume_norm: str, scale: tuple[float, float, float] | None) -> dict:
     """``volume_descriptor`` keyword arguments of one of ``VOLUME_NORMS`` ("metric": none;
-    "subject": the subject's ``scale`` and the height range in units of its height)."""
+    "stature" or "subject": the subject's ``scale`` and the height range in units of its
+    height)."""
     if volume_norm not in VOLUME_NORMS:
         raise ValueError(f"unknown volume normalization {volume_norm!r}; one of {VOLUME_NORMS}")
     if volume_norm == "metric":

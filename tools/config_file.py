@@ -5,7 +5,7 @@ to every command that has the option, a ``[command]`` table to that command only
 
     voxel = 0.02              # reconstruct, describe, train (and track: must equal the bank's)
     feature = "volume"
-    volume-norm = "subject"
+    volume-norm = "stature"
     particles = 800           # track, demo
 
     [track]

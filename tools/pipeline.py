@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from hulltrack.descriptors.shape_context import Codebook
-from hulltrack.descriptors.volume import VOLUME_NORMS
+from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.motion.bank import add_action, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
@@ -239,7 +239,7 @@ def _reconstruct(cap: Capture, settings: ReconSettings, rrd: Path | None, skip_b
 
 # --------------------------------------------------------------------------- describe
 def feature_entry(cap: Capture, hulls: cache.Entry, feature: str,
-                  camera: str | None, volume_norm: str = "subject") -> cache.Entry:
+                  camera: str | None, volume_norm: str = DEFAULT_VOLUME_NORM) -> cache.Entry:
     """The cache entry of the features made from the hull entry ``hulls``."""
     key: dict[str, Any] = {"feature": feature}
     if feature == "shape-context":
@@ -253,14 +253,15 @@ def feature_entry(cap: Capture, hulls: cache.Entry, feature: str,
 def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = "volume",
              camera: str | None = None, rrd: Path | None = None, progress: bool = True,
              force: bool = False, skip_bad_frames: bool = False,
-             volume_norm: str = "subject") -> tuple[FeatureSet, HullSet]:
+             volume_norm: str = DEFAULT_VOLUME_NORM) -> tuple[FeatureSet, HullSet]:
     """Features of every frame (issue 4), cached beside the hulls; and the hulls.
 
     ``feature``: one of ``registry.FEATURE_TYPES``; ``camera``: the shape contexts' view
     (the first camera by default); ``force`` recomputes the features, not the hulls.
     ``volume_norm``: the volume descriptor's units, ``descriptors.volume.VOLUME_NORMS``:
-    "subject" (default: heights, distances and counts in units of the capture's own subject,
-    issue 11 §2) or "metric" (the paper's descriptor).
+    "stature" (default: heights, distances and counts in units of the capture's own subject,
+    issue 11 §2, its height from the top of the head), "subject" (its height from the
+    hull's extent) or "metric" (the paper's descriptor).
     """
     if volume_norm not in VOLUME_NORMS:
         raise UserError(f"unknown volume normalization {volume_norm!r}; one of {VOLUME_NORMS}")
@@ -296,7 +297,7 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
 # --------------------------------------------------------------------------- train
 def _training_action(name: str, captures: Sequence[Path], recon: ReconSettings, feature: str,
                      camera: str | None, progress: bool,
-                     volume_norm: str = "subject") -> TrainingAction:
+                     volume_norm: str = DEFAULT_VOLUME_NORM) -> TrainingAction:
     """An action's training captures (one per clip) joined as one action, features raw."""
     parts = []
     for capture in captures:
@@ -309,7 +310,7 @@ def _training_action(name: str, captures: Sequence[Path], recon: ReconSettings, 
                              volume_norm=volume_norm)
         parts.append((cap.cameras, motion, fs, hulls))
     return join_clips(name, parts, [str(c) for c in captures],
-                      subject=feature == "volume" and volume_norm == "subject")
+                      volume_norm=volume_norm if feature == "volume" else None)
 
 
 def _capture_list(captures) -> list[str]:
@@ -331,7 +332,7 @@ def _bank_recon(bank) -> ReconSettings | None:
 def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "independent",
           feature: str = "volume", recon: ReconSettings = DEFAULT_RECON, add: bool = False,
           iters: int | None = None, seed: int = 0, rrd: Path | None = None,
-          progress: bool = True, camera: str | None = None, volume_norm: str = "subject",
+          progress: bool = True, camera: str | None = None, volume_norm: str = DEFAULT_VOLUME_NORM,
           overwrite: bool = False):
     """Train (or extend, ``add``) a model bank from training captures per action (Sec. 4.4).
 

@@ -23,7 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from hulltrack.descriptors.shape_context import contour_points, shape_contexts
-from hulltrack.descriptors.volume import norm_kwargs, subject_scale, volume_descriptor
+from hulltrack.descriptors.volume import (
+    DEFAULT_VOLUME_NORM,
+    SCALE_RULES,
+    norm_kwargs,
+    subject_scale,
+    volume_descriptor,
+)
 from hulltrack.recon.camera import Camera
 from hulltrack.recon.hull import Carver, Grid, carve_open3d, surface_voxels
 from hulltrack.recon.silhouette import SilhouetteConfig, extract_silhouette
@@ -179,16 +185,19 @@ class FeatureFrame:
     contour: np.ndarray | None = None
 
 
-def hull_scale(hulls: HullSet) -> tuple[float, float, float]:
-    """The subject's (height, radius, count) from all of a capture's hulls (issue 11 §2)."""
-    return subject_scale((hulls.surface_points(i), hulls.body_points(i))
-                         for i in range(len(hulls)))
+def hull_scale(hulls: HullSet, volume_norm: str = DEFAULT_VOLUME_NORM) -> tuple[float, float, float]:
+    """The subject's (height, radius, count) from all of a capture's hulls (issue 11 §2), by
+    the ``subject_scale`` rule of ``volume_norm`` ("stature" or "subject")."""
+    return subject_scale(((hulls.surface_points(i), hulls.body_points(i))
+                          for i in range(len(hulls))), rule=SCALE_RULES[volume_norm])
 
 
-def volume_frames(hulls: HullSet, volume_norm: str = "subject") -> Iterator[FeatureFrame]:
+def volume_frames(hulls: HullSet, volume_norm: str = DEFAULT_VOLUME_NORM) -> Iterator[FeatureFrame]:
     """The raw volume descriptor of each hull (Sec. 5.1), from its surface and body voxels;
-    ``volume_norm`` "subject": in units of the capture's own subject (``hull_scale``)."""
-    kw = norm_kwargs(volume_norm, hull_scale(hulls) if volume_norm == "subject" else None)
+    ``volume_norm`` "stature" or "subject": in units of the capture's own subject
+    (``hull_scale``)."""
+    scale = hull_scale(hulls, volume_norm) if volume_norm in SCALE_RULES else None
+    kw = norm_kwargs(volume_norm, scale)
     for i in range(len(hulls)):
         yield FeatureFrame(i, values=volume_descriptor(hulls.surface_points(i),
                                                        hulls.body_points(i), **kw))

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hulltrack.descriptors import path_features as pf
-from hulltrack.descriptors.volume import norm_kwargs
+from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, SCALE_RULES, norm_kwargs
 from hulltrack.motion.bank import ActionData
 from hulltrack.motion.paths import world_path_joints
 from hulltrack.motion.skeleton import BONES, Motion
@@ -58,15 +58,17 @@ class TrainingAction:
 
 
 def join_clips(name: str, parts: Sequence[tuple[Sequence[Camera], Motion, FeatureSet, HullSet]],
-               where: Sequence[str], subject: bool = False) -> TrainingAction:
+               where: Sequence[str], volume_norm: str | None = None) -> TrainingAction:
     """An action's clips (cameras, motion, features, hulls per training capture) as one action.
 
     ``where``: each part's capture, for the messages. The clips must share one rig; their
-    motions, features and hulls are concatenated in order. ``subject``: keep each frame's
-    subject scale (its capture's), for the subject-normalized path features.
+    motions, features and hulls are concatenated in order. ``volume_norm``: a subject-normalized
+    one ("stature", "subject") keeps each frame's subject scale (its capture's, by that rule),
+    for the path features; None or "metric" none.
     """
-    scales = (np.concatenate([np.tile(hull_scale(p[3]), (len(p[3]), 1)) for p in parts])
-              if subject else None)
+    scales = (np.concatenate([np.tile(hull_scale(p[3], volume_norm), (len(p[3]), 1))
+                              for p in parts])
+              if volume_norm in SCALE_RULES else None)
     cams0, m0, fs0, h0 = parts[0]
     for (cams, *_), w in zip(parts[1:], where[1:]):
         if [c.name for c in cams] != [c.name for c in cams0]:
@@ -113,7 +115,7 @@ def path_feature_fn(feature: str, voxel: float, actions: Mapping[str, TrainingAc
         kw = {}
         if ta.scales is not None:
             # the two end frames' subjects (one, for one training subject): the mean scale
-            kw = norm_kwargs("subject", 0.5 * (ta.scales[path.i] + tb.scales[path.j]))
+            kw = norm_kwargs(DEFAULT_VOLUME_NORM, 0.5 * (ta.scales[path.i] + tb.scales[path.j]))
         out = pf.path_volume_descriptors(ta.hulls.body_points(path.i), ja,
                                          tb.hulls.body_points(path.j), jb, joints, voxel=voxel,
                                          bones=BONES, surfaces_out=surfaces, **kw)

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM
 from hulltrack.motion import registry
 from hulltrack.motion.threads import torch_threads
 from hulltrack.tools import cache, pipeline
@@ -63,7 +64,7 @@ class BatchSettings:
     feature: str = "volume"
     camera: str | None = None
     camera_from_bank: bool = False
-    volume_norm: str = "subject"
+    volume_norm: str = DEFAULT_VOLUME_NORM
     bank: str | None = None
     bank_fingerprint: str | None = None
     method: str = "M5"
@@ -99,7 +100,7 @@ def resolve_settings(bank: Path | None = None, recon: dict | None = None,
     recon = dict(recon or {})
     if bank is None:
         return BatchSettings(replace(DEFAULT_RECON, **recon), skip_bad_frames,
-                             feature or "volume", camera, False, volume_norm or "subject",
+                             feature or "volume", camera, False, volume_norm or DEFAULT_VOLUME_NORM,
                              method=method, particles=particles, seed=seed)
     if method not in registry.METHODS:
         raise ValueError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
