@@ -294,8 +294,9 @@ def _recon_args(p: argparse.ArgumentParser, of_bank: bool = False) -> None:
 
 def _volume_norm(p: argparse.ArgumentParser) -> None:
     p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=VOLUME_NORMS[0],
-                   help="volume descriptor units: subject (heights, radii and counts in units "
-                        "of the capture's own subject) or metric (the paper's)")
+                   help="volume descriptor units: stature (heights, radii and counts in units "
+                        "of the capture's own subject, its height from the top of the head), "
+                        "subject (its height from the hull's extent) or metric (the paper's)")
 
 
 def _recording_args(p: argparse.ArgumentParser) -> None:
@@ -505,7 +506,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", help="view of the shape contexts (first camera; with --bank: "
                                     "the bank's)")
     p.add_argument("--volume-norm", choices=VOLUME_NORMS, default=None,
-                   help="volume descriptor units (subject; with --bank: the bank's)")
+                   help="volume descriptor units (stature; with --bank: the bank's)")
     _recon_args(p, of_bank=True)
     p.add_argument("--skip-bad-frames", action="store_true",
                    help="reconstruct and describe: skip unreadable frames")

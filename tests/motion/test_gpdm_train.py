@@ -325,7 +325,7 @@ def test_feature_rank_above_the_frames_rank_trains():
     variance, and the objective stays finite (a null score column made it -inf)."""
     P, F = feature_data()
     n = 20
-    model, rep = fit_gpdm([P[:n]], [F[:n]], GPDMConfig(max_iter=5, feature_rank=n + 5))
+    _model, rep = fit_gpdm([P[:n]], [F[:n]], GPDMConfig(max_iter=5, feature_rank=n + 5))
     assert rep["objective_feature_dims"] == n - 1
     assert math.isfinite(rep["objective"]) and rep["feature_variance_kept"] == pytest.approx(1.0)
 

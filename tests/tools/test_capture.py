@@ -139,9 +139,9 @@ def test_an_image_that_cannot_be_written_names_the_file_and_the_free_space(tmp_p
 
     monkeypatch.setattr(capture_mod.cv2, "imwrite", lambda *a, **k: False)
     img = np.zeros((SIZE[1], SIZE[0], 3), np.uint8)
-    with pytest.raises(OSError, match=r"000000\.png: could not be written \(\d+ MB free on its disk\)"):
-        with CaptureWriter(tmp_path / "cap", cams, 30.0) as w:
-            w.write_frame(0, {c.name: img for c in cams})
+    full = r"000000\.png: could not be written \(\d+ MB free on its disk\)"
+    with pytest.raises(OSError, match=full), CaptureWriter(tmp_path / "cap", cams, 30.0) as w:
+        w.write_frame(0, {c.name: img for c in cams})
     assert list(tmp_path.iterdir()) == []
 
 

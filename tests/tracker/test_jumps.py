@@ -100,7 +100,7 @@ def test_only_the_selected_models_particles_jump(share, seed):
 def test_jumps_change_the_track_and_the_seed_gives_it(fake):
     """The default jumps move the track off the dynamics-only one; with jumps the same seed
     gives the same track, and a jumping filter still names the fake's walk -> jog -> walk."""
-    bank, F, labels, poses = fake
+    bank, F, labels, _poses = fake
     a = track(bank, F, "M5", TrackerConfig(n_particles=150, dtype="float64", jump_share=0.0),
               seed=4)
     cfg = TrackerConfig(n_particles=150, dtype="float64")
@@ -115,8 +115,8 @@ def test_jumps_change_the_track_and_the_seed_gives_it(fake):
 def test_no_jumps_with_a_tracked_heading():
     """With ``heading="track"`` the jumps are off (``tracker.smc``): the track is that of
     jump_share 0, bit for bit."""
-    from tests.tracker.test_heading import VOLUME_DIM
     from tests.tracker.fakes import fake_sequence
+    from tests.tracker.test_heading import VOLUME_DIM
 
     bank = fake_bank(F=VOLUME_DIM)
     F, _, _ = fake_sequence(bank, [("walk", 20), ("jog", 20)])
