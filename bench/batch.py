@@ -25,6 +25,13 @@ vector, track pose and RMS of both batches equals the direct calls' bit for bit;
 resident memory per worker; the machine's load (the bench shares its cores: the speedup is
 depressed by as much as the other processes take).
 
+The machine's ceiling (``pool_1``, ``pool_2``, ``pool_speedup_2_over_1``): the same captures
+and stages on 1 and on 2 plain processes (a spawn ``ProcessPoolExecutor``, no Dask; threads
+pinned and each process warmed up as a worker is; every n-th capture to each), so that
+``speedup_vs_pool`` says how much of what two cores give at that moment the batch keeps.
+When both cores compute, each does less per second on this shared machine (its CPU seconds
+per capture rise), and that no scheduler can take back.
+
 Where a batch's time goes, per run (Linux ``/proc/<pid>/task/<tid>/schedstat``): the CPU
 seconds per capture; each worker's task thread ``on_cpu_s`` (computing),
 ``runqueue_s`` (ready but waiting for a core: the other processes on the machine) and
@@ -142,6 +149,47 @@ def _results(caps: list[Path], bank: Path, particles: int) -> dict:
     return out
 
 
+def _direct_part(caps: list[str], bank: str, particles: int) -> tuple[float, float]:
+    """The four stages of ``caps`` by the single commands' API, one after the other, in this
+    (pool) process: (wall s, CPU s)."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    with torch_threads(1):
+        for c in caps:
+            cap = Capture.open(Path(c))
+            pipeline.reconstruct(cap, progress=False)
+            pipeline.describe(cap, progress=False)
+            out = pipeline.default_track_path(Path(c), Path(bank), "M5", particles, 0)
+            pipeline.track(Path(c), Path(bank), particles=particles, out=out, progress=False)
+            pipeline.evaluate(out)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def _pool_warm(capture: str) -> None:
+    PinThreads().setup(None)
+    scratch = Path(tempfile.mkdtemp(prefix="warm_"))
+    try:
+        shutil.copytree(capture, scratch / "cap")
+        pipeline.reconstruct(Capture.open(scratch / "cap"), progress=False)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _pool(n: int, caps: list[Path], bank: Path, particles: int, warm: Path) -> dict:
+    """The machine's own ceiling: the same captures on ``n`` plain processes (no Dask), each
+    warmed up as a worker is, each taking every n-th capture; wall time of the slowest."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
+        list(pool.map(_pool_warm, [str(warm)] * n))
+        t = time.perf_counter()
+        parts = list(pool.map(_direct_part, [[str(c) for c in caps[k::n]] for k in range(n)],
+                              [str(bank)] * n, [particles] * n))
+        wall = time.perf_counter() - t
+    return {"wall_s": wall, "captures_per_min": 60.0 * len(caps) / wall,
+            "cpu_s_per_capture": sum(c for _, c in parts) / len(caps)}
+
+
 def _same(a: dict, b: dict) -> bool:
     return a.keys() == b.keys() and all(
         len(a[k][0]) == len(b[k][0]) and all(np.array_equal(x, y) for x, y in zip(a[k][0], b[k][0]))
@@ -233,6 +281,8 @@ def main() -> int:
                    "tasks": len(result.records)}
         identical = identical and s["failed"] == 0 and _same(reference, _results(caps, bank,
                                                                                args.particles))
+    # the same work on plain processes: what two cores of this machine give now, without Dask
+    pool = {n: _pool(n, copy(f"pool{n}"), bank, args.particles, pristine[0]) for n in (1, 2)}
     one, two = runs[1], runs[2]
     unloaded = None
     if one["workers"] and two["workers"]:
@@ -248,6 +298,10 @@ def main() -> int:
         "captures_per_min_2": two["captures_per_min"],
         "speedup_2_over_1": two["captures_per_min"] / one["captures_per_min"],
         "speedup_2_over_1_unloaded_est": unloaded,
+        "pool_speedup_2_over_1": pool[2]["captures_per_min"] / pool[1]["captures_per_min"],
+        "speedup_vs_pool": (two["captures_per_min"] / one["captures_per_min"])
+        / (pool[2]["captures_per_min"] / pool[1]["captures_per_min"]),
+        "pool_1": pool[1], "pool_2": pool[2],
         "cpu_s_per_capture_1": one["cpu_s_per_capture"],
         "cpu_s_per_capture_2": two["cpu_s_per_capture"],
         "overhead_pct": 100.0 * (one["wall_s"] - direct_s) / direct_s,
@@ -268,7 +322,8 @@ def main() -> int:
         shutil.rmtree(root, ignore_errors=True)
     print(f"{args.captures} captures x {len(STAGES)} stages: {report['captures_per_min_1']:.2f} "
           f"captures/min on 1 worker, {report['captures_per_min_2']:.2f} on 2 "
-          f"({report['speedup_2_over_1']:.2f}x); overhead {report['overhead_pct']:.1f}% "
+          f"({report['speedup_2_over_1']:.2f}x; plain processes "
+          f"{report['pool_speedup_2_over_1']:.2f}x); overhead {report['overhead_pct']:.1f}% "
           f"({report['overhead_per_task_ms']:.0f} ms/task); identical {report['identical']}; "
           f"load {load_start[0]:.1f} -> {report['load_end'][0]:.1f} on {os.cpu_count()} cores")
     print(json.dumps(report))
