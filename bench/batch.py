@@ -15,12 +15,18 @@ iterations) go through reconstruct, describe, track (M5, ``--particles``) and ev
   measured; the direct calls run in a process whose heap the training grew already), a
   cost of a worker's start that eight small captures would otherwise count as throughput.
 
+Every variant (direct, 1 and 2 workers, 1 and 2 plain processes) runs once per round,
+``--rounds`` (3) rounds interleaved, each on fresh copies, and each figure is the median
+over the rounds (the speedups per round are listed too): the shared machine's speed drifts
+over tens of seconds, as long as one run.
+
 Reported: captures per minute with 1 and 2 workers and their ratio; ``overhead_pct``: the
 1-worker batch's wall time over the direct calls' (both one process computing one stage at
 a time), ``overhead_cpu_pct``: the same for the CPU seconds of the stages (the worker's
 tasks against the direct calls: steadier on a shared machine) and ``overhead_per_task_ms``:
 the batch's wall time minus its tasks' own seconds, per task (scheduling, transfer, the
-lock, the cache checks); ``identical``: every hull, feature
+lock, the cache checks), and ``scheduling_overhead_pct`` the same as a share of the tasks'
+own seconds (within one run, so the machine's drift between runs does not enter it); ``identical``: every hull, feature
 vector, track pose and RMS of both batches equals the direct calls' bit for bit; the peak
 resident memory per worker; the machine's load (the bench shares its cores: the speedup is
 depressed by as much as the other processes take).
@@ -204,6 +210,8 @@ def main() -> int:
     ap.add_argument("--size", type=int, nargs=2, default=(96, 72))
     ap.add_argument("--particles", type=int, default=100)
     ap.add_argument("--iters", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="runs of every variant, interleaved; figures are their medians")
     ap.add_argument("--keep", type=Path, help="keep the captures here (default: a temp dir)")
     args = ap.parse_args()
     root = Path(args.keep or tempfile.mkdtemp(prefix="bench_batch_"))
@@ -223,41 +231,39 @@ def main() -> int:
         shutil.copytree(root / "pristine", dest)
         return [dest / p.name for p in pristine]
 
-    # the single commands, one capture after the other, per stage timed
-    caps = copy("direct")
-    stage_s = {s: 0.0 for s in STAGES}
-    stage_cpu = {s: 0.0 for s in STAGES}
-    frames = 0
-    PinThreads().setup(None)  # the workers' OpenCV and carver threads here too
-    t0, c0 = time.perf_counter(), time.process_time()
-    with torch_threads(1):
-        for c in caps:
-            cap = Capture.open(c)
-            t, ct = time.perf_counter(), time.process_time()
-            hulls = pipeline.reconstruct(cap, progress=False)
-            stage_s["reconstruct"] += time.perf_counter() - t
-            stage_cpu["reconstruct"] += time.process_time() - ct
-            t, ct = time.perf_counter(), time.process_time()
-            pipeline.describe(cap, progress=False)
-            stage_s["describe"] += time.perf_counter() - t
-            stage_cpu["describe"] += time.process_time() - ct
-            t, ct = time.perf_counter(), time.process_time()
-            out = pipeline.default_track_path(c, bank, "M5", args.particles, 0)
-            pipeline.track(c, bank, particles=args.particles, out=out, progress=False)
-            stage_s["track"] += time.perf_counter() - t
-            stage_cpu["track"] += time.process_time() - ct
-            t, ct = time.perf_counter(), time.process_time()
-            pipeline.evaluate(out)
-            stage_s["evaluate"] += time.perf_counter() - t
-            stage_cpu["evaluate"] += time.process_time() - ct
-            frames += len(hulls)
-    direct_s, direct_cpu_s = time.perf_counter() - t0, time.process_time() - c0
-    reference = _results(caps, bank, args.particles)
+    def direct(name: str) -> dict:
+        """The single commands, one capture after the other, each stage timed."""
+        caps = copy(name)
+        stage_s = {s: 0.0 for s in STAGES}
+        stage_cpu = {s: 0.0 for s in STAGES}
+        frames = 0
+        t0, c0 = time.perf_counter(), time.process_time()
+        with torch_threads(1):
+            for c in caps:
+                cap = Capture.open(c)
+                t, ct = time.perf_counter(), time.process_time()
+                hulls = pipeline.reconstruct(cap, progress=False)
+                stage_s["reconstruct"] += time.perf_counter() - t
+                stage_cpu["reconstruct"] += time.process_time() - ct
+                t, ct = time.perf_counter(), time.process_time()
+                pipeline.describe(cap, progress=False)
+                stage_s["describe"] += time.perf_counter() - t
+                stage_cpu["describe"] += time.process_time() - ct
+                t, ct = time.perf_counter(), time.process_time()
+                out = pipeline.default_track_path(c, bank, "M5", args.particles, 0)
+                pipeline.track(c, bank, particles=args.particles, out=out, progress=False)
+                stage_s["track"] += time.perf_counter() - t
+                stage_cpu["track"] += time.process_time() - ct
+                t, ct = time.perf_counter(), time.process_time()
+                pipeline.evaluate(out)
+                stage_s["evaluate"] += time.perf_counter() - t
+                stage_cpu["evaluate"] += time.process_time() - ct
+                frames += len(hulls)
+        return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+                "stage_s": stage_s, "stage_cpu": stage_cpu, "frames": frames, "caps": caps}
 
-    settings = resolve_settings(bank, particles=args.particles)
-    runs, identical = {}, True
-    for n in (1, 2):
-        caps = copy(f"batch{n}")
+    def batch(n: int, name: str) -> tuple[dict, list[Path]]:
+        caps = copy(name)
         t = time.perf_counter()
         with open_client(workers=n) as client:
             imported = client.run(_warm, str(pristine[0]), settings)
@@ -269,52 +275,89 @@ def main() -> int:
             where = _where(before, client.run(_sched), result.summary["seconds"])
         s = result.summary
         task_s = sum(r["seconds"] for r in result.records.values())
-        runs[n] = {"wall_s": s["seconds"], "task_s": task_s,
-                   "task_cpu_s": sum(r["cpu_s"] for r in result.records.values()),
-                   "cpu_s_per_capture": sum(r["cpu_s"] for r in result.records.values())
-                   / len(caps),
-                   "client_cpu_s": client_cpu_s, "workers": where,
-                   "cluster_start_s": start_s,
-                   "rss_after_warm_up_mb": max(imported.values()),
-                   "captures_per_min": 60.0 * len(caps) / s["seconds"],
-                   "failed": s["failed"], "peak_rss_mb_per_worker": s["peak_rss_mb_per_worker"],
-                   "tasks": len(result.records)}
-        identical = identical and s["failed"] == 0 and _same(reference, _results(caps, bank,
-                                                                               args.particles))
-    # the same work on plain processes: what two cores of this machine give now, without Dask
-    pool = {n: _pool(n, copy(f"pool{n}"), bank, args.particles, pristine[0]) for n in (1, 2)}
-    one, two = runs[1], runs[2]
+        return {"wall_s": s["seconds"], "task_s": task_s,
+                "task_cpu_s": sum(r["cpu_s"] for r in result.records.values()),
+                "cpu_s_per_capture": sum(r["cpu_s"] for r in result.records.values())
+                / len(caps),
+                "client_cpu_s": client_cpu_s, "workers": where,
+                "cluster_start_s": start_s,
+                "rss_after_warm_up_mb": max(imported.values()),
+                "captures_per_min": 60.0 * len(caps) / s["seconds"],
+                "failed": s["failed"], "peak_rss_mb_per_worker": s["peak_rss_mb_per_worker"],
+                "tasks": len(result.records)}, caps
+
+    PinThreads().setup(None)  # the workers' OpenCV and carver threads here too
+    settings = resolve_settings(bank, particles=args.particles)
+    # The machine's speed drifts over tens of seconds (other machines' load on the host), as
+    # long as one run of each: so every variant runs once per round, the rounds interleave
+    # them, and each figure is the median over the rounds.
+    rounds: list[dict] = []
+    identical, reference = True, None
+    for r in range(args.rounds):
+        d = direct(f"direct{r}")
+        if reference is None:
+            reference = _results(d["caps"], bank, args.particles)
+        got = {"direct": d}
+        for n in (1, 2):
+            run, caps = batch(n, f"batch{n}_{r}")
+            identical = identical and run["failed"] == 0 and _same(
+                reference, _results(caps, bank, args.particles))
+            got[n] = run
+            # the same work on plain processes: what two cores give now, without Dask
+            got[f"pool{n}"] = _pool(n, copy(f"pool{n}_{r}"), bank, args.particles,
+                                    pristine[0])
+        rounds.append(got)
+
+    def med(f) -> float:
+        return float(np.median([f(g) for g in rounds]))
+
+    one, two = rounds[-1][1], rounds[-1][2]
+    frames = rounds[0]["direct"]["frames"]
+    direct_s = med(lambda g: g["direct"]["wall_s"])
+    direct_cpu_s = med(lambda g: g["direct"]["cpu_s"])
     unloaded = None
-    if one["workers"] and two["workers"]:
+    if all(g[1]["workers"] and g[2]["workers"] for g in rounds):
         def busy(w):
             return w["on_cpu_s"] + w["idle_s"]
-        unloaded = (max(busy(w) for w in one["workers"].values())
-                    / max(busy(w) for w in two["workers"].values()))
+        unloaded = med(lambda g: max(busy(w) for w in g[1]["workers"].values())
+                       / max(busy(w) for w in g[2]["workers"].values()))
+    speedup = med(lambda g: g[2]["captures_per_min"] / g[1]["captures_per_min"])
+    pool_speedup = med(lambda g: g["pool2"]["captures_per_min"] / g["pool1"]["captures_per_min"])
     report = {
         "captures": args.captures, "frames_per_capture": args.frames, "size": list(args.size),
         "cameras": 4, "voxel_m": pipeline.DEFAULT_RECON.voxel, "particles": args.particles,
-        "stages": STAGES,
-        "captures_per_min_1": one["captures_per_min"],
-        "captures_per_min_2": two["captures_per_min"],
-        "speedup_2_over_1": two["captures_per_min"] / one["captures_per_min"],
+        "stages": STAGES, "rounds": args.rounds,
+        "captures_per_min_1": med(lambda g: g[1]["captures_per_min"]),
+        "captures_per_min_2": med(lambda g: g[2]["captures_per_min"]),
+        "speedup_2_over_1": speedup,
+        "speedup_2_over_1_per_round": [g[2]["captures_per_min"] / g[1]["captures_per_min"]
+                                       for g in rounds],
         "speedup_2_over_1_unloaded_est": unloaded,
-        "pool_speedup_2_over_1": pool[2]["captures_per_min"] / pool[1]["captures_per_min"],
-        "speedup_vs_pool": (two["captures_per_min"] / one["captures_per_min"])
-        / (pool[2]["captures_per_min"] / pool[1]["captures_per_min"]),
-        "pool_1": pool[1], "pool_2": pool[2],
-        "cpu_s_per_capture_1": one["cpu_s_per_capture"],
-        "cpu_s_per_capture_2": two["cpu_s_per_capture"],
-        "overhead_pct": 100.0 * (one["wall_s"] - direct_s) / direct_s,
-        "overhead_per_task_ms": 1000.0 * (one["wall_s"] - one["task_s"]) / one["tasks"],
-        "overhead_cpu_pct": 100.0 * (one["task_cpu_s"] - direct_cpu_s) / direct_cpu_s,
+        "pool_speedup_2_over_1": pool_speedup,
+        "pool_speedup_2_over_1_per_round": [g["pool2"]["captures_per_min"]
+                                            / g["pool1"]["captures_per_min"] for g in rounds],
+        "speedup_vs_pool": speedup / pool_speedup,
+        "cpu_s_per_capture_1": med(lambda g: g[1]["cpu_s_per_capture"]),
+        "cpu_s_per_capture_2": med(lambda g: g[2]["cpu_s_per_capture"]),
+        "overhead_pct": med(lambda g: 100.0 * (g[1]["wall_s"] - g["direct"]["wall_s"])
+                            / g["direct"]["wall_s"]),
+        "overhead_per_task_ms": med(lambda g: 1000.0 * (g[1]["wall_s"] - g[1]["task_s"])
+                                    / g[1]["tasks"]),
+        "scheduling_overhead_pct": med(lambda g: 100.0 * (g[1]["wall_s"] - g[1]["task_s"])
+                                       / g[1]["task_s"]),
+        "overhead_cpu_pct": med(lambda g: 100.0 * (g[1]["task_cpu_s"] - g["direct"]["cpu_s"])
+                                / g["direct"]["cpu_s"]),
         "identical": bool(identical),
         "direct_s": direct_s, "direct_cpu_s": direct_cpu_s,
         "direct_captures_per_min": 60.0 * args.captures / direct_s,
-        "stage_ms_per_frame": {k: 1000.0 * v / frames for k, v in stage_s.items()},
-        "stage_cpu_ms_per_frame": {k: 1000.0 * v / frames for k, v in stage_cpu.items()},
-        "batch_1": one, "batch_2": two,
-        "peak_rss_mb": max(v for r in runs.values()
-                           for v in r["peak_rss_mb_per_worker"].values()),
+        "stage_ms_per_frame": {k: 1000.0 * med(lambda g, k=k: g["direct"]["stage_s"][k]) / frames
+                               for k in STAGES},
+        "stage_cpu_ms_per_frame": {k: 1000.0 * med(lambda g, k=k: g["direct"]["stage_cpu"][k])
+                                   / frames for k in STAGES},
+        "batch_1": one, "batch_2": two, "pool_1": rounds[-1]["pool1"],
+        "pool_2": rounds[-1]["pool2"],
+        "peak_rss_mb": max(v for g in rounds for n in (1, 2)
+                           for v in g[n]["peak_rss_mb_per_worker"].values()),
         "setup_s": setup_s, "cores": os.cpu_count(),
         "load_start": load_start, "load_end": os.getloadavg(),
     }
