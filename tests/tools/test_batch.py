@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 
+from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM
 from hulltrack.motion.procedural import procedural_sequence
 from hulltrack.recon.camera import ring_rig
 from hulltrack.tools import pipeline
@@ -95,7 +96,7 @@ def _batch_results(caps, settings):
     for c in caps:
         cap = Capture.open(c)
         hull = pipeline.hull_entry(cap, settings.recon)
-        feat = pipeline.feature_entry(cap, hull, "volume", cap.cameras[0].name, "subject")
+        feat = pipeline.feature_entry(cap, hull, "volume", cap.cameras[0].name, DEFAULT_VOLUME_NORM)
         track = load_track(pipeline.default_track_path(c, settings.bank, "M5",
                                                                 PARTICLES, 0))
         out[c.name] = (load_hulls(hull.file("hulls.npz")),
