@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from hulltrack.descriptors.shape_context import Codebook
-from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, VOLUME_NORMS
+from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, SCALE_RULES, VOLUME_NORMS
 from hulltrack.motion import registry
 from hulltrack.motion.bank import add_action, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
@@ -54,6 +54,7 @@ from hulltrack.tools.stages import (
     collect_hulls,
     frames_without_evidence,
     hull_evidence,
+    hull_scale,
     replay_features,
     replay_hulls,
     shape_context_frames,
@@ -424,10 +425,49 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
         bank.settings["camera"] = next(iter(loaded.values())).camera.name
         if feature == "volume":
             bank.settings["volume_norm"] = volume_norm
+    if feature == "volume" and volume_norm in SCALE_RULES:
+        bank.settings["subject_scales"] = (dict(bank.settings.get("subject_scales", {}))
+                                           | _clip_scales(loaded, actions))
     save_bank(bank, out)
     if rrd is not None:
         log_bank(bank, rrd, interpolated)
     return bank
+
+
+def _clip_scales(loaded: Mapping[str, TrainingAction],
+                 actions: Mapping[str, Path | Sequence[Path]]) -> dict[str, list[float]]:
+    """The subject scale (H, R, N) of every training capture, by its resolved path: what the
+    bank's features are in units of, for ``subject_size_warning``."""
+    out = {}
+    for name, ta in loaded.items():
+        starts = np.cumsum((0, *ta.clip_lengths[:-1]))
+        for capture, start in zip(_capture_list(actions[name]), starts):
+            out[capture] = [float(v) for v in ta.scales[start]]
+    return out
+
+
+SIZE_RANGE = (0.8, 1.25)
+"""A test subject's height within this ratio of the training subjects' needs no warning."""
+
+
+def subject_size_warning(bank, hulls: HullSet, where: str | Path) -> str | None:
+    """A message when a capture's subject height (``descriptors.volume.subject_scale``, by the
+    bank's rule) lies outside ``SIZE_RANGE`` times the bank's training subjects' heights, or
+    None. The subject-normalized features are in units of that height: a capture whose
+    subject never stands up (a floor exercise) or a subject of another size gives features
+    the bank never saw, and the track says nothing of it."""
+    norm = bank.settings.get("volume_norm")
+    scales = bank.settings.get("subject_scales")
+    if bank.feature_type != "volume" or norm not in SCALE_RULES or not scales:
+        return None
+    h = hull_scale(hulls, norm)[0]
+    lo, hi = (f(v[0] for v in scales.values()) for f in (min, max))
+    if SIZE_RANGE[0] * lo <= h <= SIZE_RANGE[1] * hi:
+        return None
+    return (f"{where}: the subject's height in this capture is {h:.2f} m (the top of the head "
+            f"over its frames), the bank's training subjects' {lo:.2f}-{hi:.2f} m; the features "
+            "are in units of it, so a subject that never stands up in the capture, or one of "
+            "another size, is tracked on features unlike the bank's")
 
 
 # --------------------------------------------------------------------------- track
@@ -601,6 +641,9 @@ def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, c
         log.warning("%s: %d of %d frames have no evidence (empty hull or zero features): %s; "
                     "the track follows the dynamics alone there", cap.root, len(blind),
                     len(raw), blind[:20].tolist())
+    size = subject_size_warning(bank, hulls, cap.root)
+    if size:
+        log.warning("%s", size)
     hold = _oracle_models(cap, bank) if oracle else None
     bar = ProgressBar(f"track {method}", enabled=progress)
     keep = rrd is not None if keep_particles is None else keep_particles

@@ -135,3 +135,36 @@ def test_train_add_trains_only_the_new_action(studio, tmp_path):
     assert len(list(bank.iterdir())) > len(before) + 1
     # adding an action the bank has is an error
     assert main(["train", "--add", "--action", f"jog={studio / 'jog'}", "--out", str(bank)]) == 2
+
+
+def test_the_bank_records_its_subjects_and_track_warns_of_another_size(studio, tmp_path,
+                                                                        monkeypatch, caplog):
+    """A bank keeps each training capture's subject scale; tracking a capture whose subject
+    height lies far outside the training subjects' says so (the features are in its units)."""
+    import logging
+
+    from hulltrack.tools import pipeline
+    from hulltrack.tools.io.bank_file import load_bank
+    from hulltrack.tools.stages import hull_scale
+
+    bank_dir = tmp_path / "bank"
+    assert main(["train", "--action", f"walk={studio / 'walk'}", "--action",
+                 f"jog={studio / 'jog'}", "--out", str(bank_dir), "--iters", "5"]) == 0
+    bank = load_bank(bank_dir)
+    scales = bank.settings["subject_scales"]
+    assert set(scales) == {str((studio / a).resolve()) for a in ("walk", "jog")}
+    walk_hulls = reconstruct(Capture.open(studio / "walk"))
+    np.testing.assert_allclose(scales[str((studio / "walk").resolve())],
+                               hull_scale(walk_hulls, "stature"))
+    # the demo's test subject (1.62 m against 1.75 m) is within the range
+    test_hulls = reconstruct(Capture.open(studio / "test"))
+    assert pipeline.subject_size_warning(bank, test_hulls, "test") is None
+    # a bank of giants: the same capture is far below them
+    bank.settings["subject_scales"] = {k: [1.6 * v[0], v[1], v[2]] for k, v in scales.items()}
+    msg = pipeline.subject_size_warning(bank, test_hulls, "test")
+    assert msg.startswith("test: the subject's height in this capture is ")
+    # and track logs it, once, for a range the capture falls outside of
+    monkeypatch.setattr(pipeline, "SIZE_RANGE", (1.3, 2.0))
+    with caplog.at_level(logging.WARNING, logger="hulltrack"):
+        track(studio / "test", bank_dir, particles=20, out=None, progress=False)
+    assert sum("the subject's height in this capture" in r.message for r in caplog.records) == 1
