@@ -428,6 +428,8 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
     if feature == "volume" and volume_norm in SCALE_RULES:
         bank.settings["subject_scales"] = (dict(bank.settings.get("subject_scales", {}))
                                            | _clip_scales(loaded, actions))
+        for msg in odd_training_sizes(bank.settings["subject_scales"]):
+            log.warning("%s", msg)
     save_bank(bank, out)
     if rrd is not None:
         log_bank(bank, rrd, interpolated)
@@ -448,6 +450,20 @@ def _clip_scales(loaded: Mapping[str, TrainingAction],
 
 SIZE_RANGE = (0.8, 1.25)
 """A test subject's height within this ratio of the training subjects' needs no warning."""
+
+
+def odd_training_sizes(scales: Mapping[str, Sequence[float]]) -> list[str]:
+    """Messages for the training captures whose subject height lies outside ``SIZE_RANGE``
+    times the median over the bank's captures: a subject that never stands up in its
+    capture (a floor exercise, a whole clip of bending) gets its features in units of a
+    height it does not have."""
+    med = float(np.median([v[0] for v in scales.values()]))
+    return [f"{c}: the subject's height in this training capture is {v[0]:.2f} m (the top of "
+            f"the head over its frames), against a median of {med:.2f} m over the bank's "
+            "captures; if the subject never stands up in it, its features are in the wrong "
+            "units (train it with a capture that includes standing frames)"
+            for c, v in scales.items()
+            if not SIZE_RANGE[0] * med <= v[0] <= SIZE_RANGE[1] * med]
 
 
 def subject_size_warning(bank, hulls: HullSet, where: str | Path) -> str | None:

@@ -168,3 +168,14 @@ def test_the_bank_records_its_subjects_and_track_warns_of_another_size(studio, t
     with caplog.at_level(logging.WARNING, logger="hulltrack"):
         track(studio / "test", bank_dir, particles=20, out=None, progress=False)
     assert sum("the subject's height in this capture" in r.message for r in caplog.records) == 1
+
+
+def test_a_training_capture_of_another_height_is_named():
+    from hulltrack.tools.pipeline import odd_training_sizes
+
+    scales = {"/c/twist": [1.80, 0.15, 6000.0], "/c/jog": [1.81, 0.15, 6000.0],
+              "/c/kneeraise": [1.79, 0.15, 6000.0], "/c/toetouch": [1.32, 0.23, 6000.0]}
+    msgs = odd_training_sizes(scales)
+    assert len(msgs) == 1 and msgs[0].startswith("/c/toetouch: the subject's height in this "
+                                                 "training capture is 1.32 m")
+    assert odd_training_sizes({k: v for k, v in scales.items() if k != "/c/toetouch"}) == []
