@@ -69,6 +69,7 @@ import torch
 from scipy.special import logsumexp
 
 from hulltrack.descriptors.volume import N_AZIMUTH, VOLUME_DIM, azimuth_shifts
+from hulltrack.tracker.likelihood import sliced_scores
 
 __all__ = ["HELD", "HeadingSearch", "turn_kernel"]
 
@@ -172,13 +173,8 @@ class HeadingSearch:
         (``BankStateSpace.bounds``). Keeps the (P, 36) scores for ``update``. -inf (never
         NaN) for a particle at a non-finite place or with a non-finite prediction.
         """
-        L = np.full((len(x), self.n_azimuth), -np.inf)
-        for k, m in enumerate(models):
-            lo, hi = bounds[k], bounds[k + 1]
-            if hi > lo:
-                L[lo:hi] = m.obs.log_c_candidates(x[lo:hi], self.turned, self.w_v, self.w_o)
-        L[~torch.isfinite(x).all(dim=1).cpu().numpy()] = -np.inf
-        L[np.isnan(L)] = -np.inf
+        L = sliced_scores(models, bounds, x, lambda m, xs: m.obs.log_c_candidates(
+            xs, self.turned, self.w_v, self.w_o), self.n_azimuth)
         self.scores = L
         self.best = L[:, self.cols].max(axis=1)
         return self.best

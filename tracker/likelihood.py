@@ -22,6 +22,7 @@ the one triangular solve serves both terms. Any other predictor falls back to
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,7 @@ __all__ = [
     "log_sum_exp",
     "normalize_log_weights",
     "observation_ok",
+    "sliced_scores",
 ]
 
 W_V = 0.5
@@ -81,6 +83,23 @@ def log_likelihood(
 def log_sum_exp(logc: np.ndarray) -> float:
     """log sum exp(logc); NaN entries count as -inf; -inf when nothing is left (or empty)."""
     return normalize_log_weights(logc)[1]
+
+
+def sliced_scores(models: Sequence[Any], bounds: np.ndarray, x: torch.Tensor,
+                  score: Callable[[Any, torch.Tensor], np.ndarray],
+                  width: int | None = None) -> np.ndarray:
+    """Step 3 over a bank: ``score(model, particles)`` of each model on its slice
+    ``bounds[k]:bounds[k + 1]`` of the particles ``x``, stitched in particle order: (P,) or
+    (P, width). -inf (never NaN) for a particle at a non-finite place or with a non-finite
+    prediction, so that it can never be chosen."""
+    out = np.full((len(x),) if width is None else (len(x), width), -np.inf)
+    for k, m in enumerate(models):
+        lo, hi = bounds[k], bounds[k + 1]
+        if hi > lo:
+            out[lo:hi] = score(m, x[lo:hi])
+    out[~torch.isfinite(x).all(dim=1).cpu().numpy()] = -np.inf
+    out[np.isnan(out)] = -np.inf
+    return out
 
 
 def normalize_log_weights(logc: np.ndarray) -> tuple[np.ndarray | None, float]:

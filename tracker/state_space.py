@@ -31,7 +31,7 @@ import torch
 
 from hulltrack.motion.skeleton import POSE_DIM
 from hulltrack.tracker.config import TrackerConfig
-from hulltrack.tracker.likelihood import ModelLikelihood, normalize_log_weights
+from hulltrack.tracker.likelihood import ModelLikelihood, normalize_log_weights, sliced_scores
 from hulltrack.tracker.protocols import ActionModelLike, BankLike
 from hulltrack.tracker.refine import refine_latent
 from hulltrack.tracker.resampling import SCHEMES
@@ -398,17 +398,9 @@ class BankStateSpace:
         ``f`` (F,) is the frame's feature in the bank's normalized units; pass the same array
         for every call of a frame (each model caches its projection).
         """
-        b = self.bounds(mid)
-        parts = []
-        for k, m in enumerate(self.models):
-            lo, hi = b[k], b[k + 1]
-            if hi > lo:
-                parts.append(m.obs.log_c(x[lo:hi], f, *self.config.eq1_weights))
-        logc = np.concatenate(parts)
-        # a particle that drifted to a non-finite place can never be chosen
-        bad = ~torch.isfinite(x).all(dim=1).cpu().numpy()
-        logc[bad | np.isnan(logc)] = -np.inf
-        return logc
+        w = self.config.eq1_weights
+        return sliced_scores(self.models, self.bounds(mid), x,
+                             lambda m, xs: m.obs.log_c(xs, f, *w))
 
     # -- step 4 ----------------------------------------------------------------------------
 
