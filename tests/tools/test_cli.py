@@ -397,3 +397,16 @@ def test_up_takes_a_value_that_starts_with_a_dash(monkeypatch, capsys):
     assert join_dash_values(parser, ["import", "--up", "-x"]) == ["import", "--up", "-x"]
     err = _usage_error(capsys, [*base, "--up", "-x"])
     assert len(err.splitlines()) == 1 and "--up" in err
+
+
+def test_synth_choices_are_the_studios_own():
+    """``synth --rig`` and ``--placement`` write their choices out (importing the studio would
+    pull Open3D into every command's start); they must stay the studio's."""
+    from hulltrack.tools.cli import build_parser
+    from hulltrack.tools.studio.rig import RIGS
+    from hulltrack.tools.studio.synth import PLACEMENTS
+
+    synth = next(a for a in build_parser()._subparsers._group_actions[0].choices.items()
+                 if a[0] == "synth")[1]
+    choices = {a.dest: tuple(a.choices) for a in synth._actions if a.choices}
+    assert choices["rig"] == RIGS and choices["placement"] == PLACEMENTS
