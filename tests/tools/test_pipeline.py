@@ -179,3 +179,15 @@ def test_a_training_capture_of_another_height_is_named():
     assert len(msgs) == 1 and msgs[0].startswith("/c/toetouch: the subject's height in this "
                                                  "training capture is 1.32 m")
     assert odd_training_sizes({k: v for k, v in scales.items() if k != "/c/toetouch"}) == []
+
+
+def test_describe_says_the_units_of_its_features(studio, capsys):
+    """``hulltrack describe`` names the subject scale the volume features are in units of."""
+    from hulltrack.tools.stages import hull_scale
+
+    assert main(["describe", str(studio / "walk")]) == 0
+    err = capsys.readouterr().err
+    h, r, n = hull_scale(reconstruct(Capture.open(studio / "walk")), "stature")
+    assert f"in units of the subject (stature): height {h:.3f} m, radius {r:.3f} m" in err
+    assert main(["describe", str(studio / "walk"), "--volume-norm", "metric"]) == 0
+    assert "in units of the subject" not in capsys.readouterr().err
