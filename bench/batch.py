@@ -155,45 +155,54 @@ def _results(caps: list[Path], bank: Path, particles: int) -> dict:
     return out
 
 
-def _direct_part(caps: list[str], bank: str, particles: int) -> tuple[float, float]:
-    """The four stages of ``caps`` by the single commands' API, one after the other, in this
-    (pool) process: (wall s, CPU s)."""
+def _direct(caps: list[Path], bank: Path, particles: int) -> dict:
+    """The four stages of ``caps`` by the single commands' API, one capture after the other,
+    in this process, each stage timed: wall and CPU seconds, in all and per stage."""
+    stage_s = {s: 0.0 for s in STAGES}
+    stage_cpu = {s: 0.0 for s in STAGES}
+    frames = 0
+
+    def timed(stage: str, fn, *a, **k):
+        t, ct = time.perf_counter(), time.process_time()
+        out = fn(*a, **k)
+        stage_s[stage] += time.perf_counter() - t
+        stage_cpu[stage] += time.process_time() - ct
+        return out
+
     t0, c0 = time.perf_counter(), time.process_time()
     with torch_threads(1):
-        for c in caps:
-            cap = Capture.open(Path(c))
-            pipeline.reconstruct(cap, progress=False)
-            pipeline.describe(cap, progress=False)
-            out = pipeline.default_track_path(Path(c), Path(bank), "M5", particles, 0)
-            pipeline.track(Path(c), Path(bank), particles=particles, out=out, progress=False)
-            pipeline.evaluate(out)
-    return time.perf_counter() - t0, time.process_time() - c0
+        for c in map(Path, caps):
+            cap = Capture.open(c)
+            frames += len(timed("reconstruct", pipeline.reconstruct, cap, progress=False))
+            timed("describe", pipeline.describe, cap, progress=False)
+            out = pipeline.default_track_path(c, Path(bank), "M5", particles, 0)
+            timed("track", pipeline.track, c, Path(bank), particles=particles, out=out,
+                  progress=False)
+            timed("evaluate", pipeline.evaluate, out)
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
+            "stage_s": stage_s, "stage_cpu": stage_cpu, "frames": frames}
 
 
-def _pool_warm(capture: str) -> None:
+def _pool_warm(capture: str, settings) -> None:
+    """A pool process warmed up as a worker is (``_warm``), its threads pinned as theirs."""
     PinThreads().setup(None)
-    scratch = Path(tempfile.mkdtemp(prefix="warm_"))
-    try:
-        shutil.copytree(capture, scratch / "cap")
-        pipeline.reconstruct(Capture.open(scratch / "cap"), progress=False)
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+    _warm(capture, settings)
 
 
-def _pool(n: int, caps: list[Path], bank: Path, particles: int, warm: Path) -> dict:
+def _pool(n: int, caps: list[Path], bank: Path, particles: int, warm: Path, settings) -> dict:
     """The machine's own ceiling: the same captures on ``n`` plain processes (no Dask), each
     warmed up as a worker is, each taking every n-th capture; wall time of the slowest."""
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(n, mp_context=mp.get_context("spawn")) as pool:
-        list(pool.map(_pool_warm, [str(warm)] * n))
+        list(pool.map(_pool_warm, [str(warm)] * n, [settings] * n))
         t = time.perf_counter()
-        parts = list(pool.map(_direct_part, [[str(c) for c in caps[k::n]] for k in range(n)],
-                              [str(bank)] * n, [particles] * n))
+        parts = list(pool.map(_direct, [caps[k::n] for k in range(n)], [bank] * n,
+                              [particles] * n))
         wall = time.perf_counter() - t
     return {"wall_s": wall, "captures_per_min": 60.0 * len(caps) / wall,
-            "cpu_s_per_capture": sum(c for _, c in parts) / len(caps)}
+            "cpu_s_per_capture": sum(p["cpu_s"] for p in parts) / len(caps)}
 
 
 def _same(a: dict, b: dict) -> bool:
@@ -232,35 +241,8 @@ def main() -> int:
         return [dest / p.name for p in pristine]
 
     def direct(name: str) -> dict:
-        """The single commands, one capture after the other, each stage timed."""
         caps = copy(name)
-        stage_s = {s: 0.0 for s in STAGES}
-        stage_cpu = {s: 0.0 for s in STAGES}
-        frames = 0
-        t0, c0 = time.perf_counter(), time.process_time()
-        with torch_threads(1):
-            for c in caps:
-                cap = Capture.open(c)
-                t, ct = time.perf_counter(), time.process_time()
-                hulls = pipeline.reconstruct(cap, progress=False)
-                stage_s["reconstruct"] += time.perf_counter() - t
-                stage_cpu["reconstruct"] += time.process_time() - ct
-                t, ct = time.perf_counter(), time.process_time()
-                pipeline.describe(cap, progress=False)
-                stage_s["describe"] += time.perf_counter() - t
-                stage_cpu["describe"] += time.process_time() - ct
-                t, ct = time.perf_counter(), time.process_time()
-                out = pipeline.default_track_path(c, bank, "M5", args.particles, 0)
-                pipeline.track(c, bank, particles=args.particles, out=out, progress=False)
-                stage_s["track"] += time.perf_counter() - t
-                stage_cpu["track"] += time.process_time() - ct
-                t, ct = time.perf_counter(), time.process_time()
-                pipeline.evaluate(out)
-                stage_s["evaluate"] += time.perf_counter() - t
-                stage_cpu["evaluate"] += time.process_time() - ct
-                frames += len(hulls)
-        return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
-                "stage_s": stage_s, "stage_cpu": stage_cpu, "frames": frames, "caps": caps}
+        return _direct(caps, bank, args.particles) | {"caps": caps}
 
     def batch(n: int, name: str) -> tuple[dict, list[Path]]:
         caps = copy(name)
@@ -305,7 +287,7 @@ def main() -> int:
             got[n] = run
             # the same work on plain processes: what two cores give now, without Dask
             got[f"pool{n}"] = _pool(n, copy(f"pool{n}_{r}"), bank, args.particles,
-                                    pristine[0])
+                                    pristine[0], settings)
         rounds.append(got)
 
     def med(f) -> float:

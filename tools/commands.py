@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from hulltrack.descriptors.volume import SCALE_RULES
 from hulltrack.motion.mocap import load_mocap
 from hulltrack.motion.procedural import ACTIONS, procedural_sequence
 from hulltrack.tools import logs, pipeline
@@ -24,7 +23,6 @@ from hulltrack.tools.io.errors import UserError, reading
 from hulltrack.tools.io.jsonio import to_jsonable
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.recordings import log_capture
-from hulltrack.tools.stages import hull_scale
 from hulltrack.tools.studio.synth import FRAME_STORAGE, synthesize_capture
 from hulltrack.tools.subjects import body_params
 
@@ -131,13 +129,13 @@ def cmd_reconstruct(args: argparse.Namespace) -> int:
 
 def cmd_describe(args: argparse.Namespace) -> int:
     cap = Capture.open(args.capture)
-    fs, hulls = pipeline.describe(cap, _recon_settings(args), feature=args.feature,
-                                  camera=args.camera, rrd=args.rrd, force=args.force,
-                                  volume_norm=args.volume_norm)
+    fs, _ = pipeline.describe(cap, _recon_settings(args), feature=args.feature,
+                              camera=args.camera, rrd=args.rrd, force=args.force,
+                              volume_norm=args.volume_norm)
     shape = fs.values.shape if fs.values is not None else fs.contexts.shape
     log.info("%s features of %d frames: %s", args.feature, cap.n_frames, shape)
-    if args.feature == "volume" and args.volume_norm in SCALE_RULES:
-        h, r, n = hull_scale(hulls, args.volume_norm)
+    if fs.scale is not None:
+        h, r, n = fs.scale
         # the units of every value: a wrong height (a subject that never stands up) shows here
         log.info("in units of the subject (%s): height %.3f m, radius %.3f m, %d surface "
                  "voxels a frame", args.volume_norm, h, r, round(n))

@@ -82,7 +82,7 @@ DEFAULT_VOLUME = ((-1.1, -1.1, 0.0), (1.1, 1.1, 2.2))
 # The code format versions of the cached stages: bump one when its stage computes or stores
 # something else, and every entry made before is recomputed.
 HULL_VERSION = 1
-FEATURES_VERSION = 1
+FEATURES_VERSION = 2  # 2: features.npz keeps its subject scale
 
 # A grid beyond this many voxels is refused before any work (the carver's tables would not
 # fit in memory, nor its int32 offsets): 10^8 voxels is a 4.7 mm voxel in the studio's 2.2 m
@@ -278,16 +278,22 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
                            "right?)")
     where = feature_entry(cap, hull_where, feature, camera, volume_norm)
 
+    scale: list[np.ndarray] = []  # the subject scale, once, when the features are computed
+
     def compute():
         if feature == "volume":
-            return volume_frames(hulls, volume_norm)
+            if volume_norm in SCALE_RULES:
+                scale.append(np.asarray(hull_scale(hulls, volume_norm)))
+            return volume_frames(hulls, volume_norm, *scale)
         silhouettes = hull_where.file("silhouettes")
         return shape_context_frames((i, load_silhouette(silhouettes, i, camera))
                                     for i in range(len(hulls)))
 
-    stage = cache.Stage("features.npz", compute,
-                        lambda frames: collect_features(feature, frames, camera),
-                        replay_features, save_features, load_features)
+    def collect(frames) -> FeatureSet:
+        return replace(collect_features(feature, frames, camera), scale=next(iter(scale), None))
+
+    stage = cache.Stage("features.npz", compute, collect, replay_features, save_features,
+                        load_features)
     observers: list[Observer] = [ProgressBar(f"describe {Path(cap.root).name}",
                                              enabled=progress)]
     if rrd is not None:
@@ -449,7 +455,8 @@ def _clip_scales(loaded: Mapping[str, TrainingAction],
 
 
 SIZE_RANGE = (0.8, 1.25)
-"""A test subject's height within this ratio of the training subjects' needs no warning."""
+"""A subject height within this ratio of the training subjects' (for a training capture: of
+their median) needs no warning."""
 
 
 def odd_training_sizes(scales: Mapping[str, Sequence[float]]) -> list[str]:
@@ -466,17 +473,18 @@ def odd_training_sizes(scales: Mapping[str, Sequence[float]]) -> list[str]:
             if not SIZE_RANGE[0] * med <= v[0] <= SIZE_RANGE[1] * med]
 
 
-def subject_size_warning(bank, hulls: HullSet, where: str | Path) -> str | None:
-    """A message when a capture's subject height (``descriptors.volume.subject_scale``, by the
-    bank's rule) lies outside ``SIZE_RANGE`` times the bank's training subjects' heights, or
-    None. The subject-normalized features are in units of that height: a capture whose
+def subject_size_warning(bank, scale: Sequence[float] | None,
+                         where: str | Path) -> str | None:
+    """A message when a capture's subject height (``scale[0]``: its features' subject scale,
+    ``FeatureSet.scale``) lies outside ``SIZE_RANGE`` times the bank's training subjects'
+    heights, or None. The subject-normalized features are in units of that height: a capture whose
     subject never stands up (a floor exercise) or a subject of another size gives features
     the bank never saw, and the track says nothing of it."""
     norm = bank.settings.get("volume_norm")
     scales = bank.settings.get("subject_scales")
-    if bank.feature_type != "volume" or norm not in SCALE_RULES or not scales:
+    if bank.feature_type != "volume" or norm not in SCALE_RULES or not scales or scale is None:
         return None
-    h = hull_scale(hulls, norm)[0]
+    h = float(scale[0])
     lo, hi = (f(v[0] for v in scales.values()) for f in (min, max))
     if SIZE_RANGE[0] * lo <= h <= SIZE_RANGE[1] * hi:
         return None
@@ -521,9 +529,10 @@ def bank_volume_norm(bank) -> str:
     return str(bank.settings.get("volume_norm", "metric"))
 
 
-def capture_features(cap: Capture, bank, recon: ReconSettings,
-                     progress: bool = True) -> tuple[np.ndarray, HullSet]:
-    """(T, F) raw features of a capture in the bank's feature type, and its hulls."""
+def capture_features(cap: Capture, bank, recon: ReconSettings, progress: bool = True
+                     ) -> tuple[np.ndarray, HullSet, np.ndarray | None]:
+    """(T, F) raw features of a capture in the bank's feature type, its hulls, and the
+    subject scale (H, R, N) of subject-normalized volume features (else None)."""
     camera = bank.settings.get("camera")
     if bank.feature_type == "shape-context":
         # the bank learned one view's contours: another camera's would be other features
@@ -540,8 +549,8 @@ def capture_features(cap: Capture, bank, recon: ReconSettings,
     fs, hulls = describe(cap, recon, feature=bank.feature_type, camera=camera,
                          progress=progress, volume_norm=bank_volume_norm(bank))
     if bank.feature_type == "volume":
-        return fs.values, hulls
-    return fs.bof(Codebook.from_dict(bank.codebook)), hulls
+        return fs.values, hulls, fs.scale
+    return fs.bof(Codebook.from_dict(bank.codebook)), hulls, None
 
 
 def default_track_path(capture: Path, bank_dir: Path, method: str, particles: int,
@@ -647,7 +656,7 @@ def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, c
         raise UserError(f"{bank_dir}: method {method} needs a {need!r} bank, this one is "
                          f"{bank.kind!r} (hulltrack train --kind {need})")
     recon = _track_recon(bank, Path(bank_dir), recon)
-    raw, hulls = capture_features(cap, bank, recon, progress)
+    raw, hulls, scale = capture_features(cap, bank, recon, progress)
     blind = frames_without_evidence(hulls, raw)
     if len(blind) == len(raw):
         raise CaptureError(f"{cap.root}: no evidence to track: all {len(raw)} frames have an "
@@ -657,7 +666,7 @@ def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, c
         log.warning("%s: %d of %d frames have no evidence (empty hull or zero features): %s; "
                     "the track follows the dynamics alone there", cap.root, len(blind),
                     len(raw), blind[:20].tolist())
-    size = subject_size_warning(bank, hulls, cap.root)
+    size = subject_size_warning(bank, scale, cap.root)
     if size:
         log.warning("%s", size)
     hold = _oracle_models(cap, bank) if oracle else None

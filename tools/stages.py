@@ -192,11 +192,13 @@ def hull_scale(hulls: HullSet, volume_norm: str = DEFAULT_VOLUME_NORM) -> tuple[
                           for i in range(len(hulls))), rule=SCALE_RULES[volume_norm])
 
 
-def volume_frames(hulls: HullSet, volume_norm: str = DEFAULT_VOLUME_NORM) -> Iterator[FeatureFrame]:
+def volume_frames(hulls: HullSet, volume_norm: str = DEFAULT_VOLUME_NORM,
+                  scale: Sequence[float] | None = None) -> Iterator[FeatureFrame]:
     """The raw volume descriptor of each hull (Sec. 5.1), from its surface and body voxels;
-    ``volume_norm`` "stature" or "subject": in units of the capture's own subject
-    (``hull_scale``)."""
-    scale = hull_scale(hulls, volume_norm) if volume_norm in SCALE_RULES else None
+    ``volume_norm`` "stature" or "subject": in units of the capture's own subject, ``scale``
+    when given (computed once by the caller), else ``hull_scale``."""
+    if scale is None and volume_norm in SCALE_RULES:
+        scale = hull_scale(hulls, volume_norm)
     kw = norm_kwargs(volume_norm, scale)
     for i in range(len(hulls)):
         yield FeatureFrame(i, values=volume_descriptor(hulls.surface_points(i),

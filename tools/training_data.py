@@ -23,7 +23,6 @@ from hulltrack.recon.camera import Camera
 from hulltrack.tools.io.errors import UserError
 from hulltrack.tools.io.features import FeatureSet
 from hulltrack.tools.io.hulls import HullSet
-from hulltrack.tools.stages import hull_scale
 
 __all__ = ["PathObserver", "TrainingAction", "action_data", "join_clips", "path_feature_fn"]
 
@@ -44,7 +43,7 @@ class TrainingAction:
     hulls : its hulls (for the volume paths' interpolation)
     camera : the shape contexts' view (for the 2-D paths); the first camera for volume
     clip_lengths : frames of each clip (each its own GPDM sequence)
-    scales : (T, 3) per frame, the subject scale of its clip's capture (``stages.hull_scale``)
+    scales : (T, 3) per frame, the subject scale of its clip's capture (``FeatureSet.scale``)
         for subject-normalized volume paths; None for metric descriptors
     """
 
@@ -63,11 +62,10 @@ def join_clips(name: str, parts: Sequence[tuple[Sequence[Camera], Motion, Featur
 
     ``where``: each part's capture, for the messages. The clips must share one rig; their
     motions, features and hulls are concatenated in order. ``volume_norm``: a subject-normalized
-    one ("stature", "subject") keeps each frame's subject scale (its capture's, by that rule),
-    for the path features; None or "metric" none.
+    one ("stature", "subject") keeps each frame's subject scale (its capture's features'
+    ``FeatureSet.scale``), for the path features; None or "metric" none.
     """
-    scales = (np.concatenate([np.tile(hull_scale(p[3], volume_norm), (len(p[3]), 1))
-                              for p in parts])
+    scales = (np.concatenate([np.tile(p[2].scale, (len(p[3]), 1)) for p in parts])
               if volume_norm in SCALE_RULES else None)
     cams0, m0, fs0, h0 = parts[0]
     for (cams, *_), w in zip(parts[1:], where[1:]):

@@ -157,11 +157,11 @@ def test_the_bank_records_its_subjects_and_track_warns_of_another_size(studio, t
     np.testing.assert_allclose(scales[str((studio / "walk").resolve())],
                                hull_scale(walk_hulls, "stature"))
     # the demo's test subject (1.62 m against 1.75 m) is within the range
-    test_hulls = reconstruct(Capture.open(studio / "test"))
-    assert pipeline.subject_size_warning(bank, test_hulls, "test") is None
+    test_scale = hull_scale(reconstruct(Capture.open(studio / "test")), "stature")
+    assert pipeline.subject_size_warning(bank, test_scale, "test") is None
     # a bank of giants: the same capture is far below them
     bank.settings["subject_scales"] = {k: [1.6 * v[0], v[1], v[2]] for k, v in scales.items()}
-    msg = pipeline.subject_size_warning(bank, test_hulls, "test")
+    msg = pipeline.subject_size_warning(bank, test_scale, "test")
     assert msg.startswith("test: the subject's height in this capture is ")
     # and track logs it, once, for a range the capture falls outside of
     monkeypatch.setattr(pipeline, "SIZE_RANGE", (1.3, 2.0))
@@ -187,7 +187,21 @@ def test_describe_says_the_units_of_its_features(studio, capsys):
 
     assert main(["describe", str(studio / "walk")]) == 0
     err = capsys.readouterr().err
-    h, r, n = hull_scale(reconstruct(Capture.open(studio / "walk")), "stature")
+    h, r, _ = hull_scale(reconstruct(Capture.open(studio / "walk")), "stature")
     assert f"in units of the subject (stature): height {h:.3f} m, radius {r:.3f} m" in err
     assert main(["describe", str(studio / "walk"), "--volume-norm", "metric"]) == 0
     assert "in units of the subject" not in capsys.readouterr().err
+
+
+def test_features_keep_their_subject_scale_through_the_cache(studio):
+    """The scale is computed once with the features and read back with them."""
+    from hulltrack.tools.pipeline import describe
+    from hulltrack.tools.stages import hull_scale
+
+    cap = Capture.open(studio / "jog")
+    first, hulls = describe(cap, progress=False, force=True)
+    again, _ = describe(cap, progress=False)  # from the cache
+    np.testing.assert_array_equal(first.scale, hull_scale(hulls, "stature"))
+    np.testing.assert_array_equal(again.scale, first.scale)
+    np.testing.assert_array_equal(again.values, first.values)
+    assert describe(cap, progress=False, volume_norm="metric")[0].scale is None

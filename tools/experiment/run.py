@@ -204,7 +204,7 @@ def _model_floor(ctx: _Ctx, bank: Path, capture: Path, labels: tuple[str, ...]
         b, cap = load_bank(bank), Capture.open(capture)
         motion = cap.motion()
         floor = model_floor_mm(b, motion, labels)
-        raw, _ = capture_features(cap, b, ctx.recon, progress=False)
+        raw, _, _ = capture_features(cap, b, ctx.recon, progress=False)
         optimum = feature_optimum_mm(b, raw, motion, labels)
         return floor, optimum, time.perf_counter() - t0
 

@@ -7,6 +7,8 @@
     values           (T, 1152) raw volume descriptors            (volume)
     contexts         (T, 200, 60) shape contexts                  (shape-context)
     contours         (T, 200, 2) their edge points in ``camera``  (shape-context)
+    scale            (3,) the subject scale (H, R, N) the values are in units of (a
+                     subject-normalized volume descriptor; descriptors.volume.subject_scale)
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from hulltrack.tools.io.atomic import save_npz
 
 __all__ = ["FeatureSet", "load_features", "save_features"]
 
-_ARRAYS = ("values", "contexts", "contours")
+_ARRAYS = ("values", "contexts", "contours", "scale")
 
 
 @dataclass
@@ -31,6 +33,8 @@ class FeatureSet:
     ``volume``: ``values`` (T, 1152) raw cylindrical volume descriptors.
     ``shape-context``: ``contexts`` (T, 200, 60) shape contexts and ``contours`` (T, 200, 2)
     their edge points in ``camera``; the bag-of-features needs the bank's codebook.
+    ``scale``: (3,) the subject scale (H, R, N) a subject-normalized volume descriptor is in
+    units of, computed once with the features and kept with them; None otherwise.
     """
 
     kind: str
@@ -38,6 +42,7 @@ class FeatureSet:
     contexts: np.ndarray | None = None
     contours: np.ndarray | None = None
     camera: str | None = None
+    scale: np.ndarray | None = None
 
     def bof(self, codebook) -> np.ndarray:
         """(T, k) bag-of-features histograms of the shape contexts against ``codebook``."""
@@ -45,7 +50,8 @@ class FeatureSet:
 
     @classmethod
     def concatenate(cls, parts: Sequence[FeatureSet]) -> FeatureSet:
-        """The frames of several feature sets of one kind and camera, in order."""
+        """The frames of several feature sets of one kind and camera, in order (with no
+        ``scale``: each part keeps its own subject's)."""
         first = parts[0]
 
         def cat(attr: str) -> np.ndarray | None:
