@@ -70,15 +70,22 @@ def torch_positions(offsets: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
 
 
 def representation_floor_mm(train_poses: np.ndarray, skeleton: Skeleton,
-                            true_poses: np.ndarray) -> np.ndarray:
-    """(T,) RMS (mm) of the training pose nearest to each true frame (any action), on the
-    test subject's skeleton (the experiment's "nearest training pose" column)."""
+                            true_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The training pose nearest to each true frame (any action), on the test subject's
+    skeleton (the experiment's "nearest training pose" column).
+
+    Returns
+    -------
+    (T,) its RMS (mm) and (T,) its index in ``train_poses`` (whose action says what the
+    poses alone would name the frame: the selection half of the budget).
+    """
     from scipy.spatial.distance import cdist
 
     pt = forward_kinematics(skeleton, remove_heading(true_poses)).reshape(len(true_poses), -1)
     pr = forward_kinematics(skeleton, remove_heading(np.asarray(train_poses)))
-    d2 = cdist(pt, pr.reshape(len(pr), -1), "sqeuclidean").min(axis=1) / N_JOINTS
-    return 1000.0 * np.sqrt(d2)
+    d2 = cdist(pt, pr.reshape(len(pr), -1), "sqeuclidean")
+    j = d2.argmin(axis=1)
+    return 1000.0 * np.sqrt(d2[np.arange(len(j)), j] / N_JOINTS), j
 
 
 def model_floor_mm(gpdm: Any, skeleton: Skeleton, true_poses: np.ndarray, steps: int = 150,
@@ -140,7 +147,8 @@ def model_floor_mm(gpdm: Any, skeleton: Skeleton, true_poses: np.ndarray, steps:
 
 
 def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sample: int = 16,
-                    radius: float = 0.5, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                    radius: float = 0.5, seed: int = 0
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The error budget's feature optimum (module docstring): per frame, f_O^P at the latent
     point that maximizes Eq. 1 on the frame, over every model of ``bank``.
 
@@ -158,7 +166,9 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
 
     Returns
     -------
-    (T, 51) poses and (T,) the model index of each frame's optimum.
+    (T, 51) poses, (T,) the model index of each frame's optimum and (T,) its action, named
+    as the filter names its estimate (``BankStateSpace.action``: by default the label of the
+    nearest training sample's pose); "" where the model is -1.
     """
     config = TrackerConfig() if config is None else config
     ssm = BankStateSpace(bank, config, portals=False)
@@ -176,6 +186,7 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
     F = np.asarray(features, dtype=np.float64)
     poses = np.full((len(F), N_JOINTS * 3), np.nan)
     model = np.full(len(F), -1, dtype=np.int64)
+    action = np.full(len(F), "", dtype=object)
     for t, f in enumerate(F):
         if not observation_ok(f):
             continue
@@ -187,4 +198,5 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
         x = cands[k][best[k][1]:best[k][1] + 1]
         poses[t] = np.asarray(ssm.models[k].pred.pose_mean(x).double().cpu())[0]
         model[t] = k
-    return poses, model
+        action[t] = ssm.action(k, np.asarray(x.double().cpu())[0])
+    return poses, model, action

@@ -198,15 +198,21 @@ def test_nearest_pose_reference_known_answers():
 
     walk = procedural_motion("walk", 40, seed=0)
     jog = procedural_motion("jog", 30, seed=1)
-    # a test frame that is a training pose costs nothing, whatever else is in the set
-    np.testing.assert_allclose(nearest_pose_mm(np.vstack([jog.poses, walk.poses]), walk), 0.0,
-                               atol=1e-6)
+    both = ["jog"] * len(jog) + ["walk"] * len(walk)
+    # a test frame that is a training pose costs nothing, whatever else is in the set, and
+    # names that pose's action
+    mm, named = nearest_pose_mm(np.vstack([jog.poses, walk.poses]), both, walk)
+    np.testing.assert_allclose(mm, 0.0, atol=1e-6)
+    assert list(named) == ["walk"] * len(walk)
     # one training pose: the error against it, as the tracker's metric computes it
-    one = nearest_pose_mm(jog.poses[:1], walk)
+    one, named = nearest_pose_mm(jog.poses[:1], ["jog"], walk)
     ref = pose_error(walk.skeleton, np.repeat(jog.poses[:1], len(walk), 0), walk.poses)
     np.testing.assert_allclose(one, ref.per_frame_mm, rtol=1e-9)
+    assert set(named) == {"jog"}
     # more candidates never increase it
-    assert np.all(nearest_pose_mm(jog.poses, walk) <= one + 1e-9)
+    assert np.all(nearest_pose_mm(jog.poses, ["jog"] * len(jog), walk)[0] <= one + 1e-9)
+    with pytest.raises(ValueError, match="labels"):
+        nearest_pose_mm(jog.poses, ["jog"], walk)
 
 
 def test_set4_routine_keeps_the_datas_labels(source):

@@ -81,14 +81,24 @@ def test_a_reference_counts_its_nan_frames_as_without_model():
     assert (r.frames, r.no_model) == (2, 1) and r.rms_mm == pytest.approx(np.sqrt(12.5))
 
 
+class _GPDM:
+    def __init__(self, X):
+        self.X = X
+
+
 class _Model:
     def __init__(self, name):
-        self.name, self.gpdm = name, name
+        # two training latents on a line: the model floor's latent names the nearer one's
+        self.name, self.gpdm = name, _GPDM(np.array([[0.0], [1.0]]))
 
 
 class _Bank:
     def __init__(self):
         self.kind, self.models = "independent", [_Model("a"), _Model("b")]
+
+    def pose_labels(self, k):
+        # model a's second sample is a path sample that shows b's pose
+        return np.array([["a", "b"], ["b", "b"]][k])
 
 
 def test_model_floor_is_the_best_model_per_frame(monkeypatch):
@@ -97,20 +107,44 @@ def test_model_floor_is_the_best_model_per_frame(monkeypatch):
     calls = []
 
     def fake(gpdm, skeleton, poses):
-        calls.append((gpdm, len(poses)))
-        # model a fits the first four frames best, model b the last three
+        calls.append((gpdm.X is not None, len(poses)))
+        # model a fits the first four frames best, model b the last three; a's latent for
+        # frame 1 lies by its path sample
         better = np.arange(len(poses)) < 4
-        return np.where(better, 1.0, 3.0) if gpdm == "a" else np.where(better, 2.0, 2.0), None
+        x = np.zeros((len(poses), 1))
+        if gpdm is bank.models[0].gpdm:
+            x[1] = 0.9
+            return np.where(better, 1.0, 3.0), x
+        return np.where(better, 2.0, 2.0), x
 
+    bank = _Bank()
     monkeypatch.setattr(floors, "_model_floor", fake)
     motion = procedural_motion("walk", 7, seed=0)
     labels = ["a", "a", "x", "b", "b", "b", "a"]
-    out = floors.model_floor_mm(_Bank(), motion, labels)
+    out, named = floors.model_floor_mm(bank, motion, labels)
     # the best model per frame, whatever the label; NaN where the action has no model
     np.testing.assert_array_equal(out, [1, 1, np.nan, 1, 2, 2, 2])
-    assert sorted(calls) == [("a", 7), ("b", 7)]  # one optimization per model
+    assert len(calls) == 2  # one optimization per model
+    # the action of the pose found: its model's nearest sample's pose label
+    assert list(named) == ["a", "b", "a", "a", "b", "b", "b"]
     with pytest.raises(ValueError, match="labels"):
-        floors.model_floor_mm(_Bank(), motion, labels[:3])
+        floors.model_floor_mm(bank, motion, labels[:3])
+
+
+def test_a_reference_names_actions_like_a_track():
+    """A budget figure's named actions count as a track's selection, over its frames with a
+    figure, all / away from transitions."""
+    labels = ["a"] * 6 + ["b"] * 6
+    named = ["a"] * 5 + ["b"] * 3 + ["a"] + ["b"] * 3
+    err = np.r_[np.ones(11), np.nan]
+    r = Record.reference(2, "q", "T2", NEAREST_POSE, err, named=named, labels=labels)
+    assert r.selection_accuracy == pytest.approx(9 / 11)
+    # away: frames 0-5 and 6-11 with SELECTION_MARGIN frames either side of the change are
+    # out; with a 12-frame sequence and margin 15 nothing is left
+    assert r.selection_accuracy_away is None
+    assert Record.reference(2, "q", "T2", NEAREST_POSE, err).selection_accuracy is None
+    with pytest.raises(ValueError, match="named actions"):
+        Record.reference(2, "q", "T2", NEAREST_POSE, err, named=named[:3], labels=labels)
 
 
 # --------------------------------------------------------------------------- budget tables
@@ -297,3 +331,31 @@ def test_loso_of_the_shipped_sets_leaves_the_subject_out(quick):
     assert make_protocol("paper", None)(sets[2], sets[2].sequences[0]).name == ""
     with pytest.raises(ValueError, match="unknown protocol"):
         make_protocol("lopo", data)
+
+
+def test_the_budget_names_actions_beside_the_methods():
+    """The selection half of the budget: the action each figure names, pooled per row like
+    the methods' selection, in the targets, the missed-target note and tables.md."""
+    records = []
+    for r in _records():
+        if r.method in (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM):
+            labels = ["walk"] * len(r.per_frame_mm)
+            # the nearest pose names every frame right; the others the first frame wrong
+            named = list(labels) if r.method == NEAREST_POSE else ["jog"] + labels[1:]
+            r = Record.reference(r.set, r.sequence, r.t, r.method, r.per_frame_mm, r.protocol,
+                                 r.feature, named=named, labels=labels)
+        records.append(r)
+    res = _results(records)
+    sel = res["budget"]["paper"]["volume"]["Set2 T2"]["selection_away"]
+    # q2 scores frames 0, 1 and 4: the first is wrong for the model floor and the optimum
+    assert sel[NEAREST_POSE] == pytest.approx(1.0)
+    assert sel[MODEL_FLOOR] == pytest.approx(2 / 3) and sel[FEATURE_OPTIMUM] == pytest.approx(2 / 3)
+    assert sel["M5"] == pytest.approx(0.75)
+    (t,) = res["targets"]
+    assert t["selection_budget_away"] == pytest.approx(
+        {NEAREST_POSE: 1.0, MODEL_FLOOR: 2 / 3, FEATURE_OPTIMUM: 2 / 3})
+    (note,) = missed_target_notes(res["targets"])
+    assert "the nearest training pose names it on 100%, the model floor names it on 67%" in note
+    md = format_markdown(to_jsonable(res))
+    assert "Naming the action, volume, paper protocol" in md
+    assert "| Set2 T2 | 100 | 67 | 67 | 75 | 75 | 75 | 75 | 75 |" in md

@@ -302,10 +302,11 @@ def test_real_feature_optimum_recovers_training_frames(real):
     for k, a in enumerate(real.acts):
         F = bank.normalize(a.features[:30]).copy()
         F[5] = 0.0
-        poses, model = feature_optimum(bank, F)
-        assert model[5] == -1 and np.isnan(poses[5]).all()
+        poses, model, action = feature_optimum(bank, F)
+        assert model[5] == -1 and np.isnan(poses[5]).all() and action[5] == ""
         ok = model >= 0
         assert (model[ok] == k).mean() >= 0.9
+        assert (action[ok] == a.name).mean() >= 0.9
         assert pose_error(a.motion.skeleton, poses[ok], a.motion.poses[:30][ok]).rms_mm < 25.0
-        again, _ = feature_optimum(bank, F)
+        again, _, _ = feature_optimum(bank, F)
         np.testing.assert_array_equal(np.nan_to_num(poses), np.nan_to_num(again))

@@ -5,7 +5,10 @@ with a model of the row's sequences of each budget figure (``records.BUDGET``: n
 training pose, model floor, oracle selection) and of each method (``budget_tables``); the two
 protocols side by side on the sequences and frames they share (``protocol_comparison``); and
 the section 7 targets on every T2 row, with the budget's numbers for each missed one
-(``check_targets``, ``missed_target_notes``).
+(``check_targets``, ``missed_target_notes``). The budget has a selection half too: the
+action each figure names per frame (the nearest training pose's action: what the poses
+alone tell apart; the model floor's: what the bank can express; the feature optimum's: what
+one frame's features tell), beside the methods' selection.
 """
 
 from __future__ import annotations
@@ -73,7 +76,8 @@ def budget_tables(records: list[Record]) -> dict:
     """``{protocol: {feature: {row: cells}}}``; cells: each column of ``COLUMNS`` that has
     records (RMS mm), ``frames`` and ``no_model`` (frames with / without a model, pooled over
     the row's sequences), ``sequences``, and ``selection_away`` (column -> fraction of frames
-    away from transitions whose selected model is the true action)."""
+    away from transitions whose selected model, or for a budget figure the action it names,
+    is the true action)."""
     out: dict = {}
     for protocol in dict.fromkeys(r.protocol for r in records):
         features = dict.fromkeys(r.feature for r in records
@@ -91,7 +95,7 @@ def budget_tables(records: list[Record]) -> dict:
                     if have:
                         pooled = combine(have)
                         cells[c] = pooled["rms_mm"]
-                        if c in METHODS or c == ORACLE:
+                        if pooled["selection_accuracy_away"] is not None:
                             cells.setdefault("selection_away", {})[c] = (
                                 pooled["selection_accuracy_away"])
                         if c == "M5" or "frames" not in cells:
@@ -180,6 +184,9 @@ def check_targets(results: dict, targets: Targets | None = None, protocol: str =
                                     else bool(over_model <= targets.model_floor)),
             "M5_selection_away": None if sel is None else float(sel),
             "M5_selects": None if sel is None else bool(sel >= targets.selection),
+            "selection_budget_away": {c: v for c, v in (budget.get(row, {}).get(
+                "selection_away") or {}).items() if c in (NEAREST_POSE, MODEL_FLOOR,
+                                                          FEATURE_OPTIMUM)},
             "oracle_mm": budget.get(row, {}).get(ORACLE),
             "feature_optimum_mm": budget.get(row, {}).get(FEATURE_OPTIMUM),
             "paper_M5_mm": None if paper_m5 is None else float(paper_m5[METHODS.index("M5")]),
@@ -189,6 +196,9 @@ def check_targets(results: dict, targets: Targets | None = None, protocol: str =
                         "model_floor": targets.model_floor, "selection": targets.selection}})
     return out
 
+
+_NAMED = {NEAREST_POSE: "nearest training pose", MODEL_FLOOR: "model floor",
+          FEATURE_OPTIMUM: "feature optimum"}
 
 TESTS = ("M5_lowest", "M5_below_M3", "M5_near_floor", "M5_near_model_floor", "M5_selects")
 """The pass / fail entries of a ``check_targets`` row."""
@@ -218,6 +228,11 @@ def missed_target_notes(targets: list[dict]) -> list[str]:
         if t.get("M5_selection_away") is not None:
             parts.append(f"M5 names the true action on {100 * t['M5_selection_away']:.0f}% of "
                          "frames away from transitions")
+        named = t.get("selection_budget_away") or {}
+        if t.get("M5_selects") is False and named:
+            parts.append("of those frames " + ", ".join(
+                f"the {_NAMED[c]} names it on {100 * v:.0f}%" for c, v in named.items()
+                if v is not None))
         steps = []
         if near is not None and model is not None:
             steps.append(f"model {model - near:+.1f} mm (model floor - nearest pose)")

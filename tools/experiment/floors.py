@@ -7,6 +7,10 @@ The figures themselves are ``tracker.budget``'s; here they are taken per sequenc
   expresses per frame;
 - ``feature_optimum_mm``: the feature optimum, per frame the pose at the latent point of any
   model that Eq. 1 scores highest on the frame's own feature (no dynamics, no particles);
+
+each with the action it names per frame, the selection half of the budget: the action of
+the nearest training pose says what the poses alone can tell apart, the model floor's what
+the bank can express, the feature optimum's what one frame's features tell;
 - ``scored_frames``: the frames with a model (the no-model rule of ``sets.toml``): the others
   are NaN in every figure of the sequence, and left out of its RMS and selection.
 """
@@ -30,22 +34,29 @@ def scored_frames(labels: Sequence[str], actions: Sequence[str]) -> np.ndarray:
     return np.isin(np.asarray(list(labels), dtype=object), list(actions))
 
 
-def nearest_pose_mm(train_poses: np.ndarray, test: Motion,
-                    scored: np.ndarray | None = None) -> np.ndarray:
-    """(T,) per-frame RMS joint error (mm) of the training pose nearest to each test frame.
+def nearest_pose_mm(train_poses: np.ndarray, train_labels: Sequence[str], test: Motion,
+                    scored: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(T,) per-frame RMS joint error (mm) of the training pose nearest to each test frame,
+    and (T,) that pose's action (``train_labels``, one per training pose).
 
     A reference, not a method: the error left if the tracker picked, at every frame, the best
     of the training poses (any action), on the test subject's skeleton, root-relative and
     heading-free (``tracker.budget.representation_floor_mm``). ``scored``: NaN elsewhere.
     """
-    out = representation_floor_mm(np.asarray(train_poses), test.skeleton, test.poses)
-    return out if scored is None else np.where(scored, out, np.nan)
+    train_labels = np.asarray(list(train_labels), dtype=object)
+    if len(train_labels) != len(train_poses):
+        raise ValueError(f"{len(train_labels)} labels for {len(train_poses)} training poses")
+    out, j = representation_floor_mm(np.asarray(train_poses), test.skeleton, test.poses)
+    return (out if scored is None else np.where(scored, out, np.nan)), train_labels[j]
 
 
-def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]) -> np.ndarray:
+def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """(T,) per-frame model floor (mm): the pose the independent ``bank`` can express nearest
     to the truth, the best over its models of ``tracker.budget.model_floor_mm`` (its
-    defaults); NaN where the frame's action has no model (those frames are not scored).
+    defaults); NaN where the frame's action has no model (those frames are not scored). And
+    (T,) the action of that pose: the label of its model's training sample nearest to the
+    latent found (``ModelBank.pose_labels``, as the filter names its estimate by default).
 
     Over all models, not only the labelled action's: the filter may express a frame with any
     model, and on a crossfaded transition the label changes before the motion does, so the
@@ -58,29 +69,39 @@ def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]) -> np.n
     if len(labels) != len(test):
         raise ValueError(f"{len(labels)} labels for the {len(test)} frames of {test.name!r}")
     names = [m.name for m in bank.models]
-    out = np.min([_model_floor(m.gpdm, test.skeleton, test.poses)[0] for m in bank.models],
-                 axis=0)
+    found = [_model_floor(m.gpdm, test.skeleton, test.poses) for m in bank.models]
+    mm = np.stack([f[0] for f in found])
+    k = mm.argmin(axis=0)
+    out = mm[k, np.arange(len(k))]
+    action = np.empty(len(k), dtype=object)
+    for i, (m, (_, x)) in enumerate(zip(bank.models, found)):
+        at = k == i
+        if at.any():
+            X = np.asarray(m.gpdm.X)
+            near = ((x[at][:, None] - X[None]) ** 2).sum(-1).argmin(1)
+            action[at] = np.asarray(bank.pose_labels(i), dtype=object)[near]
     out[~np.isin(labels, names)] = np.nan
-    return out
+    return out, action
 
 
 def feature_optimum_mm(bank: ModelBank, features_raw: np.ndarray, test: Motion,
-                       labels: Sequence[str]) -> np.ndarray:
+                       labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
     """(T,) per-frame RMS (mm) of the feature optimum (``tracker.budget.feature_optimum``):
     the pose the bank's models express at the latent point Eq. 1 likes best for each frame's
     raw feature ``features_raw`` (T, F), without dynamics; between the model floor and this
     figure lies what the features cannot tell apart, between it and the oracle track what the
-    filter adds or loses. NaN where the frame's action has no model, or without evidence."""
+    filter adds or loses. NaN where the frame's action has no model, or without evidence.
+    And (T,) the action the optimum names ("" without evidence)."""
     from hulltrack.tracker.metrics import pose_error
 
     labels = np.asarray(list(labels), dtype=object)
     if len(labels) != len(test) or len(features_raw) != len(test):
         raise ValueError(f"{len(labels)} labels and {len(features_raw)} features for the "
                          f"{len(test)} frames of {test.name!r}")
-    poses, model = feature_optimum(bank, bank.normalize(np.asarray(features_raw)))
+    poses, model, action = feature_optimum(bank, bank.normalize(np.asarray(features_raw)))
     ok = model >= 0
     out = np.full(len(test), np.nan)
     if ok.any():
         out[ok] = pose_error(test.skeleton, poses[ok], test.poses[ok]).per_frame_mm
     out[~np.isin(labels, [m.name for m in bank.models])] = np.nan
-    return out
+    return out, action

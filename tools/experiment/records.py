@@ -86,7 +86,8 @@ class Record:
     per_frame_mm : (T,) mm, NaN on the ``no_model`` frames
     rms_mm, frames : over the frames with a model
     selection_accuracy(_away) : fraction of those frames whose selected model is the true
-        action (all frames / away from transitions); None where it does not apply
+        action (all frames / away from transitions); for a budget figure, the action it names
+        (``reference``'s ``named``); None where it does not apply
     no_model : frames left out because their action has no model in the record's banks
     """
 
@@ -109,12 +110,26 @@ class Record:
     @classmethod
     def reference(cls, set_: int, sequence: str, t: str, method: str,
                   per_frame_mm: np.ndarray, protocol: str = "paper", feature: str | None = None,
-                  group: str = "") -> Record:
-        """A budget figure's record from its per-frame errors (NaN: a frame without model)."""
+                  group: str = "", named: Sequence[str] | None = None,
+                  labels: Sequence[str] | None = None) -> Record:
+        """A budget figure's record from its per-frame errors (NaN: a frame without model).
+
+        ``named``, with the true ``labels``: the action the figure names on each frame (the
+        nearest training pose's, the model floor's, the feature optimum's); its selection
+        accuracy is then counted over the frames with a figure, as a track's.
+        """
         per_frame_mm = np.asarray(per_frame_mm, dtype=float)
-        ok = int(np.isfinite(per_frame_mm).sum())
+        finite = np.isfinite(per_frame_mm)
+        ok = int(finite.sum())
+        sel = (None, None)
+        if named is not None and labels is not None:
+            if not len(named) == len(labels) == len(per_frame_mm):
+                raise ValueError(f"{sequence}: {len(named)} named actions and {len(labels)} "
+                                 f"labels for {len(per_frame_mm)} frames")
+            sel = (selection_accuracy(named, labels, finite),
+                   selection_accuracy(named, labels, finite, SELECTION_MARGIN))
         return cls(set_, sequence, t, method, feature, per_frame_mm, _rms(per_frame_mm), ok,
-                   protocol=protocol, group=group, no_model=len(per_frame_mm) - ok)
+                   *sel, protocol=protocol, group=group, no_model=len(per_frame_mm) - ok)
 
     @classmethod
     def from_evaluation(cls, set_: int, sequence: str, t: str, method: str, feature: str,

@@ -268,7 +268,33 @@ def _budget_tables(results: dict) -> list[str]:
                              + f" | {_frames(cells)} | "
                              + f"{_fmt(None if sel is None else 100 * sel, 0)} |")
             lines.append("")
+            lines += _naming_table(feature, protocol, table)
     return lines
+
+
+_NAMING = (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM, *METHODS)
+"""The naming table's columns: the budget figures that name an action, then M1-M5."""
+
+
+def _naming_table(feature: str, protocol: str, table: dict) -> list[str]:
+    """The selection half of the budget: per row, the share of frames away from transitions
+    on which each figure names the true action (its pose's action), beside the methods'."""
+    rows = [(row, cells.get("selection_away") or {}) for row, cells in table.items()]
+    if not any(any(c in sel for c in _NAMING[:3]) for _, sel in rows):
+        return []
+    lines = [(f"Naming the action, {feature}, {protocol} protocol: frames away from "
+              f"transitions ({SELECTION_MARGIN} either side) on which each names the true "
+              "action (%). The nearest training pose's action is what the poses alone tell "
+              "apart; the model floor's, what the bank can express; the feature optimum's, "
+              "what one frame's features tell, with no dynamics. A method above the first "
+              "two names the action from the motion over time, which no single pose shows."),
+             "",
+             "| | " + " | ".join(_NAMES.get(c, c) for c in _NAMING) + " |",
+             "|---" * (len(_NAMING) + 1) + "|"]
+    for row, sel in rows:
+        lines.append(f"| {row} | " + " | ".join(
+            _fmt(None if sel.get(c) is None else 100 * sel[c], 0) for c in _NAMING) + " |")
+    return lines + [""]
 
 
 def _protocols(results: dict) -> list[str]:

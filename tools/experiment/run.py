@@ -196,9 +196,10 @@ def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
 
 
 def _model_floor(ctx: _Ctx, bank: Path, capture: Path, labels: tuple[str, ...]
-                 ) -> tuple[np.ndarray, np.ndarray, float]:
+                 ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], float]:
     """The sequence's per-frame model floor (``floors.model_floor_mm``), its feature optimum
-    (``floors.feature_optimum_mm``, on the features the tracks see) and the seconds."""
+    (``floors.feature_optimum_mm``, on the features the tracks see), each with the actions
+    it names, and the seconds."""
     with torch_threads(TORCH_THREADS):
         t0 = time.perf_counter()
         b, cap = load_bank(bank), Capture.open(capture)
@@ -253,13 +254,17 @@ def _nearest_poses(n: int, protocol: str, groups: dict[Training, list[Sequence]]
     """The nearest-training-pose record of every test sequence (its group's training)."""
     records = []
     for training, seqs in groups.items():
-        poses = np.concatenate([Capture.open(p).motion().poses
-                                for ps in train_caps[training].values() for p in ps])
+        motions = [(a, Capture.open(p).motion()) for a, ps in train_caps[training].items()
+                   for p in ps]
+        poses = np.concatenate([m.poses for _, m in motions])
+        actions = [a for a, m in motions for _ in range(len(m))]
         for q in seqs:
-            scored = scored_frames(info[q.name].labels, training.clips)
-            ref = nearest_pose_mm(poses, Capture.open(test_caps[q.name]).motion(), scored)
+            labels = info[q.name].labels
+            scored = scored_frames(labels, training.clips)
+            ref, named = nearest_pose_mm(poses, actions, Capture.open(test_caps[q.name]).motion(),
+                                         scored)
             records.append(Record.reference(n, q.name, q.t, NEAREST_POSE, ref, protocol,
-                                            group=training.name))
+                                            group=training.name, named=named, labels=labels))
     return records
 
 
@@ -362,10 +367,11 @@ def _track_groups(run: _Run, s: ExperimentSet, info: dict[str, SequenceInfo], tr
     for (g, q), (floor, optimum, seconds) in zip(floor_at, floors):
         run.work["budget"] += seconds
         scored = scored_frames(info[q.name].labels, g.training.clips)
-        for name, per_frame in ((MODEL_FLOOR, floor), (FEATURE_OPTIMUM, optimum)):
+        labels = info[q.name].labels
+        for name, (per_frame, named) in ((MODEL_FLOOR, floor), (FEATURE_OPTIMUM, optimum)):
             records.append(Record.reference(n, q.name, q.t, name,
                                             np.where(scored, per_frame, np.nan), g.protocol,
-                                            g.feature, g.training.name))
+                                            g.feature, g.training.name, named, labels))
     return records, done
 
 
