@@ -110,20 +110,53 @@ _BARS = (("nearest_pose", "nearest training pose", "0.75"),
          ("M5", "M5", "tab:red"))
 
 
+# the budget's selection half: who names the true action, away from transitions
+_NAMING_BARS = (("nearest_pose", "nearest training pose", "0.75"),
+                ("model_floor", "model floor", "tab:green"),
+                ("feature_optimum", "feature optimum", "tab:olive"),
+                ("M5", "M5", "tab:red"))
+
+
+def _naming_panel(ax, protocol: str, feature: str, table: dict,
+                  target: float | None) -> None:
+    """Per row, the share of frames away from transitions on which each of ``_NAMING_BARS``
+    names the true action (``selection_away``), with the target as a line."""
+    rows = list(table)
+    x = np.arange(len(rows))
+    width = 0.2
+    for k, (key, label, color) in enumerate(_NAMING_BARS):
+        vals = [(table[r].get("selection_away") or {}).get(key) for r in rows]
+        ax.bar(x + (k - 1.5) * width, [np.nan if v is None else 100 * v for v in vals], width,
+               label=label, color=color)
+    if target is not None:
+        ax.axhline(100 * target, color="k", lw=0.8, ls="--", label="target")
+    ax.set_xticks(x, rows, fontsize=8)
+    ax.set_ylim(0, 118)
+    ax.set_ylabel("names the true action (%)")
+    ax.set_title(f"Naming the action: {feature}, {protocol}", fontsize=10)
+    ax.legend(fontsize=7, ncol=3, loc="upper left", frameon=False)
+
+
 def plot_budget(results: dict, path: Path) -> Path | None:
     """The error budget per set (``results["budget"]``, the JSON form) as grouped bars, one
-    panel per protocol and feature: per row (set, T) the nearest training pose, the model
-    floor, the oracle-selection track, M5 and the best of M1-M4 (named under its bar).
+    row of panels per protocol and feature: on the left, per row (set, T) the nearest
+    training pose, the model floor, the feature optimum, the oracle-selection track, M5 and
+    the best of M1-M4 (named under its bar); on the right the selection half, the share of
+    frames away from transitions on which the nearest training pose, the model floor, the
+    feature optimum and M5 name the true action, and the target (``results["targets"]``).
     Returns ``path``, or None when there is no budget yet."""
     panels = [(p, f, table) for p, by_f in results.get("budget", {}).items()
               for f, table in by_f.items() if table]
     if not panels:
         return None
+    target = next((t["targets"]["selection"] for t in results.get("targets", [])
+                   if t.get("targets")), None)
     plt = _pyplot()
-    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 3.6 * len(panels)), dpi=110,
-                             squeeze=False)
+    fig, axes = plt.subplots(len(panels), 2, figsize=(16, 3.6 * len(panels)), dpi=100,
+                             squeeze=False, gridspec_kw={"width_ratios": (2.2, 1)})
     width = 0.13
-    for ax, (protocol, feature, table) in zip(axes[:, 0], panels):
+    for (ax, side), (protocol, feature, table) in zip(axes, panels):
+        _naming_panel(side, protocol, feature, table, target)
         rows = list(table)
         x = np.arange(len(rows))
         for k, (key, label, color) in enumerate(_BARS):
