@@ -522,6 +522,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("experiment_out"), metavar="DIR",
                    help="the folder of everything it makes (captures, banks, tracks, tables)")
     p.add_argument("--quick", action="store_true", help="fewer frames and particles")
+    p.add_argument("--spec", type=Path, default=None, metavar="FILE",
+                   help="an experiment file of the built-in sets.toml's form: its sets, "
+                        "settings and targets instead (e.g. tuning sets of training-only "
+                        "clips; default: the built-in tools/experiment/sets.toml)")
     p.add_argument("--sets", type=int_list, default=None, metavar="N,N",
                    help="the sets to run, e.g. 2,4 (default: all)")
     p.add_argument("--protocol", choices=("paper", "loso", "both"), default="both",

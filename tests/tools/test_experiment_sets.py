@@ -237,3 +237,29 @@ def test_a_file_that_is_no_toml_names_the_file(tmp_path):
         load_spec(path)
     assert "\n" not in str(err.value)
     assert isinstance(err.value, ValueError)  # the CLI prints it as one line
+
+
+def test_experiment_runs_the_sets_of_its_spec_file(tmp_path, capsys):
+    """``hulltrack experiment --spec FILE`` runs FILE's sets, not the built-in ones: with an
+    empty data folder, the missing files it names are FILE's (set 1 of SMALL trains on c.bvh
+    and d.bvh), in one line, and nothing is written."""
+    from hulltrack.tools.cli import main
+
+    spec, data, out = tmp_path / "mine.toml", tmp_path / "data", tmp_path / "out"
+    spec.write_text(SMALL)
+    data.mkdir()
+    assert main(["experiment", "--spec", str(spec), "--data", str(data), "--sets", "1",
+                 "--protocol", "paper", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "missing data file(s)" in err
+    for name in ("a.bvh", "b.bvh", "c.bvh", "d.bvh"):
+        assert str(data / name) in err
+    assert "cmu35WalkJog.mat" not in err  # a file of the built-in sets only
+    assert not out.exists()
+    # a set the file does not have is named with the file's sets
+    assert main(["experiment", "--spec", str(spec), "--data", str(data), "--sets", "4",
+                 "--protocol", "paper", "--out", str(out)]) == 2
+    assert "the experiment has sets 1, 2" in capsys.readouterr().err
+    # a spec file that is not there: one line naming it
+    assert main(["experiment", "--spec", str(tmp_path / "nope.toml"), "--out", str(out)]) == 2
+    assert "nope.toml" in capsys.readouterr().err

@@ -206,7 +206,8 @@ def _header(meta: dict, default_tf: int) -> list[str]:
     return [(f"Run {meta.get('date', '?')} on {m.get('node', '?')} ({m.get('cpu', '?')}, "
              f"{m.get('cores', '?')} cores, load {m.get('load_start', '?')} at the start, "
              f"{m.get('load_end', '?')} at the end), code {m.get('code', '?')}; "
-             f"{_fmt(meta.get('seconds'), 0)} s{' (--quick)' if meta.get('quick') else ''}."),
+             f"{_fmt(meta.get('seconds'), 0)} s{' (--quick)' if meta.get('quick') else ''}"
+             + (f"; sets of {meta['spec']}" if meta.get("spec") else "") + "."),
             (f"Studio: 8 cameras (ring_rig) at {size[0]}x{size[1]}, 30 fps, 15 mm voxels; "
              f"{s.get('particles', '?')} particles, GPDM d = 6, "
              f"{s.get('iters') or 200} L-BFGS iterations at most; crossfades of "

@@ -455,9 +455,9 @@ def protocols_of(name: str) -> tuple[str, ...]:
 
 def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | None = None,
                    progress: bool = True, protocol: str = "both", jobs: int = 1,
-                   scheduler: str | None = None) -> dict:
-    """Run the experiment (``sets.toml``) and write tables.md, tables.json, figure14.*,
-    budget.png.
+                   scheduler: str | None = None, spec_file: Path | None = None) -> dict:
+    """Run the experiment (``sets.toml``, or ``spec_file``) and write tables.md, tables.json,
+    figure14.*, budget.png.
 
     Parameters
     ----------
@@ -473,13 +473,16 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
         run the steps instead (``jobs`` is then not used), as ``hulltrack batch
         --scheduler`` does (``tools/batch/cluster.py: open_client``); ``data`` and ``out``
         must then be on storage every worker sees (docs/scale_out.md)
+    spec_file : an experiment file of ``sets.toml``'s form (``sets.load_spec``) whose sets,
+        settings and targets are run instead: sets of one's own, e.g. tuning sets of
+        training-only clips (None: the built-in ``sets.toml``)
 
     Returns
     -------
     The results written to ``out/tables.json`` (as JSON values).
     """
     t_start = time.perf_counter()
-    spec = load_spec()
+    spec = load_spec(spec_file)
     data = DEFAULT_DATA if data is None else Path(data)
     out = Path(out)
     if scheduler is not None:  # a worker on another machine does not share our cwd
@@ -503,6 +506,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     run = _Run(spec, ctx, MotionSource(data, spec), out, protocols, loso, workers)
     meta = {"date": now(), "machine": machine_info(), "quick": bool(quick),
             "sets": chosen, "protocols": list(protocols), "jobs": workers.jobs,
+            "spec": None if spec_file is None else str(spec.path),
             "scheduler": scheduler,
             "settings": asdict(settings) | {"voxel_m": ctx.recon.voxel,
                                             "cameras": spec.studio.cameras,
