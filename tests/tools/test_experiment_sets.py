@@ -260,6 +260,31 @@ def test_experiment_runs_the_sets_of_its_spec_file(tmp_path, capsys):
     assert main(["experiment", "--spec", str(spec), "--data", str(data), "--sets", "4",
                  "--protocol", "paper", "--out", str(out)]) == 2
     assert "the experiment has sets 1, 2" in capsys.readouterr().err
+    # a file without a [loso] table: "both" (the default) runs the paper protocol, "loso"
+    # is refused naming the file
+    no_loso = tmp_path / "no_loso.toml"
+    no_loso.write_text(SMALL[:SMALL.index("[loso]")] + SMALL[SMALL.index("[targets]"):])
+    assert main(["experiment", "--spec", str(no_loso), "--data", str(data), "--sets", "1",
+                 "--out", str(out)]) == 2
+    assert "missing data file(s)" in capsys.readouterr().err
+    assert main(["experiment", "--spec", str(no_loso), "--data", str(data), "--sets", "1",
+                 "--protocol", "loso", "--out", str(out)]) == 2
+    assert "no_loso.toml: the loso protocol needs a [loso] table" in capsys.readouterr().err
     # a spec file that is not there: one line naming it
     assert main(["experiment", "--spec", str(tmp_path / "nope.toml"), "--out", str(out)]) == 2
     assert "nope.toml" in capsys.readouterr().err
+
+
+def test_the_tuning_sets_read_no_file_of_a_test_sequence():
+    """tools/experiment/tuning.toml, the training-only checks every choice was made on: none
+    of its clips (tracked or trained on) reads a file that a test sequence of sets.toml
+    reads, and it loads with its four sets (8-10 quick, 11 whole)."""
+    tuning = load_spec(SPEC_FILE.with_name("tuning.toml"))
+    tests = {c.source for s in load_spec().sets_for(False).values() for q in s.sequences
+             for c in q.clips}
+    sets = tuning.sets_for(False)
+    used = ({c.source for s in sets.values() for q in s.sequences for c in q.clips}
+            | {c.source for s in sets.values() for cs in s.train.values() for c in cs})
+    assert sorted(sets) == [8, 9, 10, 11] and tuning.quick.sets == (8, 9, 10)
+    assert len(tests) > 10 and len(used) > 10
+    assert not tests & used, sorted(tests & used)

@@ -489,7 +489,10 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
         data, out = data.resolve(), out.resolve()
     protocols = protocols_of(protocol)
     if "loso" in protocols and spec.loso is None:
-        raise UserError(f"{spec.path}: the loso protocol needs a [loso] table")
+        if protocol == "loso":
+            raise UserError(f"{spec.path}: the loso protocol needs a [loso] table")
+        protocols = tuple(p for p in protocols if p != "loso")  # "both" of a file without one
+        log.info("%s has no [loso] table: the paper protocol only", spec.path)
     chosen = spec.choose_sets(sets, quick)
     all_sets = spec.sets_for(quick)
     loso = spec.loso_for(quick)
