@@ -191,6 +191,9 @@ class GPDMData:
     seq_lengths : lengths of the training sequences, in order; sum = N.
     in_idx, out_idx : (M,) indices of the dynamics pairs (x_t, x_{t+1}) within sequences.
     first_idx : (S,) index of each sequence's first frame.
+    feature_basis : None, or (U, C): the feature term sees the columns U C, each column's
+        projection onto the orthonormal basis U (N, r), C (r, Dv) (``GPDMConfig.
+        feature_rank``, ``projected_observation_nll``).
     """
 
     Yp: Tensor
@@ -199,10 +202,12 @@ class GPDMData:
     in_idx: Tensor = field(repr=False)
     out_idx: Tensor = field(repr=False)
     first_idx: Tensor = field(repr=False)
+    feature_basis: tuple[Tensor, Tensor] | None = field(default=None, repr=False)
 
     @classmethod
     def create(cls, Yp: Tensor | np.ndarray, Yv: Tensor | np.ndarray | None,
-               seq_lengths: tuple[int, ...] | list[int]) -> GPDMData:
+               seq_lengths: tuple[int, ...] | list[int],
+               feature_basis: tuple[np.ndarray, np.ndarray] | None = None) -> GPDMData:
         Yp = torch.as_tensor(Yp, dtype=torch.float64)
         Yv = None if Yv is None else torch.as_tensor(Yv, dtype=torch.float64)
         lengths = tuple(int(t) for t in seq_lengths)
@@ -217,7 +222,14 @@ class GPDMData:
         if in_idx.numel() == 0:
             raise ValueError(f"no dynamics pair: every sequence has one frame ({lengths})")
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
-        return cls(Yp, Yv, lengths, in_idx, out_idx, torch.from_numpy(starts))
+        basis = None
+        if feature_basis is not None:
+            U, C = (torch.as_tensor(a, dtype=torch.float64) for a in feature_basis)
+            if Yv is None or U.shape[0] != n or C.shape != (U.shape[1], Yv.shape[1]):
+                raise ValueError(f"feature_basis: expected ({n}, r) and (r, Dv), got "
+                                 f"{tuple(U.shape)} and {tuple(C.shape)}")
+            basis = (U, C)
+        return cls(Yp, Yv, lengths, in_idx, out_idx, torch.from_numpy(starts), basis)
 
     @property
     def n(self) -> int:
@@ -349,6 +361,52 @@ class _GaussianNLL(torch.autograd.Function):
         return grad * G, grad * W
 
 
+class _ProjectedProfiledNLL(torch.autograd.Function):
+    """``_ProfiledNLL`` of the columns Y_hat = U C, each column y_d replaced by its projection
+    U c_d onto an orthonormal basis U (N, r) of r << D directions, with a hand-written
+    gradient. Every column keeps its own profiled scale (q_d = c_d^T U^T K^{-1} U c_d), so
+    at r = rank Y (U spanning the columns) this is ``_ProfiledNLL`` of Y itself.
+
+    F = D/2 log|K| + N/2 sum_d log q_d; with V = L^{-1} U (N^2 r), B = V^T V, q = diag(C^T B
+    C) (r^2 D); dF/dK = 1/2 (D K^{-1} - N P S P^T), P = K^{-1} U, S = C diag(q)^{-1} C^T:
+    O(N^3 + N^2 r + r^2 D) per evaluation instead of O(N^3 + N^2 D).
+    """
+
+    @staticmethod
+    def forward(ctx, K: Tensor, U: Tensor, C: Tensor) -> Tensor:
+        n = K.shape[0]
+        dim = C.shape[1]
+        L = torch.linalg.cholesky(K)
+        V = torch.linalg.solve_triangular(L, U, upper=False)
+        q = torch.einsum("rd,rd->d", C, (V.T @ V) @ C)
+        ctx.save_for_backward(L, V, C, q)
+        return dim * torch.log(torch.diagonal(L)).sum() + 0.5 * n * torch.log(q).sum()
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        L, V, C, q = ctx.saved_tensors
+        n, dim = L.shape[0], C.shape[1]
+        P = torch.linalg.solve_triangular(L.T, V, upper=True)    # K^{-1} U
+        S = (C / q) @ C.T
+        G = torch.cholesky_inverse(L)
+        G.mul_(float(dim)).sub_(float(n) * (P @ S @ P.T))
+        return grad * 0.25 * (G + G.T), None, None
+
+
+def projected_observation_nll(X: Tensor, U: Tensor, C: Tensor, log_lengthscale: Tensor,
+                              log_noise: Tensor, jitter: float = 1e-8,
+                              sqdist: Tensor | None = None) -> Tensor:
+    """``observation_nll`` of the columns U C (``_ProjectedProfiledNLL``): the feature term
+    with ``GPDMConfig.feature_rank``. U (N, r) orthonormal, C (r, D) the columns'
+    coefficients."""
+    n, dim = U.shape[0], C.shape[1]
+    kern = RBFKernel(torch.zeros((), dtype=X.dtype), log_lengthscale)
+    sq = squared_distances(X, X) if sqdist is None else sqdist
+    K = add_diagonal(kern.from_sqdist(sq), torch.exp(log_noise), jitter)
+    const = 0.5 * n * dim * (1.0 + math.log(2 * math.pi) - math.log(n))
+    return _ProjectedProfiledNLL.apply(K, U.contiguous(), C.contiguous()) + const
+
+
 def observation_nll(X: Tensor, Y: Tensor, log_lengthscale: Tensor, log_noise: Tensor,
                     jitter: float = 1e-8, sqdist: Tensor | None = None) -> Tensor:
     """-log p(Y | X) of one observation GP with W profiled out (Wang et al. Eq. 4, closed W).
@@ -419,7 +477,11 @@ def objective_terms(X: Tensor, hyper: HyperParams, data: GPDMData,
     sq = squared_distances(X, X)
     terms = {"pose": observation_nll(X, data.Yp, hyper.pose_log_lengthscale,
                                      hyper.pose_log_noise, jit, sq)}
-    if data.Yv is not None:
+    if data.Yv is not None and data.feature_basis is not None:
+        U, C = data.feature_basis
+        terms["feature"] = settings.lambda_v * projected_observation_nll(
+            X, U, C, hyper.feature_log_lengthscale, hyper.feature_log_noise, jit, sq)
+    elif data.Yv is not None:
         terms["feature"] = settings.lambda_v * observation_nll(
             X, data.Yv, hyper.feature_log_lengthscale, hyper.feature_log_noise, jit, sq)
     terms["dynamics"] = settings.dynamics_weight(data, d) * dynamics_nll(
@@ -451,6 +513,7 @@ __all__ = [
     "objective_terms",
     "observation_nll",
     "pair_nll",
+    "projected_observation_nll",
     "x1_nll",
 ]
 

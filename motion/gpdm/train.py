@@ -187,31 +187,28 @@ def active_columns(Y: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
     return std > max(rtol * top, 1e-300)
 
 
-def principal_scores(Yc: np.ndarray, rank: int) -> tuple[np.ndarray, float]:
-    """(N, r) first principal scores U_r S_r of centred data Yc (N, D), r = min(rank, N, D)
-    less the components without variance, and the fraction of the total variance they keep.
+def feature_basis(Yc: np.ndarray, rank: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The objective's feature basis of ``GPDMConfig.feature_rank``: U (N, r) orthonormal, the
+    first r principal directions of the centred columns Yc (N, D) each scaled to unit norm,
+    and C = U^T Yc (r, D), so that column d is seen as U c_d; and the mean over columns of
+    the share of its energy the projection keeps.
 
-    From the eigendecomposition of the smaller Gram matrix (Yc Yc^T or Yc^T Yc), deterministic;
-    the signs are arbitrary (the objective is invariant to the sign of an output column).
-    Centred data of N rows has rank N - 1 at most: a component whose eigenvalue is below 1e-10
-    of the largest is rounding, and a constant output column would leave the feature GP's
-    noise variance unbounded below (the objective -inf), so it is dropped.
+    Unit columns, because the profiled objective is invariant to each column's scale (Wang
+    et al.'s closed-form W): the directions that matter are those shared by many columns, not
+    by the loudest ones. r = min(rank, N, D) less the directions without variance (centred
+    rows span N - 1 at most; below 1e-10 of the largest eigenvalue is rounding). From the
+    eigendecomposition of the N x N Gram matrix, deterministic; a column whose projection
+    keeps less than 1e-9 of its energy would make log q_d -inf and is left out (its mask).
     """
     n, dim = Yc.shape
-    r = min(rank, n, dim)
-    total = float(np.sum(Yc * Yc))
-    if n <= dim:
-        w, U = np.linalg.eigh(Yc @ Yc.T)
-    else:
-        w, V = np.linalg.eigh(Yc.T @ Yc)
-    order = np.argsort(w)[::-1][:r]
+    norms = np.linalg.norm(Yc, axis=0)
+    Yn = Yc / np.where(norms > 0, norms, 1.0)
+    w, U = np.linalg.eigh(Yn @ Yn.T)
+    order = np.argsort(w)[::-1][:min(rank, n, dim)]
     order = order[w[order] > 1e-10 * max(float(w[order[0]]), 0.0)] if len(order) else order
-    if n <= dim:
-        scores = U[:, order] * np.sqrt(np.clip(w[order], 0.0, None))
-    else:
-        scores = Yc @ V[:, order]
-    kept = float(np.clip(w[order], 0.0, None).sum()) / total if total > 0 else 1.0
-    return scores, kept
+    U = U[:, order]
+    share = np.sum((U.T @ Yn) ** 2, axis=0)
+    return U, U.T @ Yc, share
 
 
 def pca_init(blocks: list[tuple[np.ndarray, float]], d: int, rng: np.random.Generator,
@@ -293,12 +290,15 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         if not act_v.any():
             raise ValueError("features: every column is constant")
         Yv = Yv_all[:, act_v]
-    feature_kept = None
+    basis, feature_kept = None, None
     if Yv is not None and config.feature_rank is not None and config.feature_rank < Yv.shape[1]:
-        Yv, feature_kept = principal_scores(Yv - Yv.mean(0), config.feature_rank)
+        U, C, share = feature_basis(Yv - Yv.mean(0), config.feature_rank)
+        keep = share > 1e-9
+        Yv, basis, feature_kept = Yv[:, keep], (U, C[:, keep]), float(share[keep].mean())
     lambda_v = config.feature_weight * Yp.shape[1] / Yv.shape[1] if Yv is not None else 0.0
 
-    data = GPDMData.create(Yp - Yp.mean(0), None if Yv is None else Yv - Yv.mean(0), lengths)
+    data = GPDMData.create(Yp - Yp.mean(0), None if Yv is None else Yv - Yv.mean(0), lengths,
+                           basis)
     pair_t = None
     if pairs is not None:
         pr = np.asarray(pairs)
@@ -422,7 +422,8 @@ def fit_gpdm(poses: list[np.ndarray], features: list[np.ndarray] | None = None,
         "active_pose_dims": int(act_p.sum()),
         "active_feature_dims": None if act_v is None else int(act_v.sum()),
         "objective_feature_dims": None if Yv is None else int(Yv.shape[1]),
-        "feature_variance_kept": feature_kept,
+        "objective_feature_rank": None if basis is None else int(basis[0].shape[1]),
+        "feature_energy_kept": feature_kept,
         "hyper": {k.replace("log_", ""): math.exp(v) for k, v in hyper.to_dict().items()},
     }
     model = GPDM.build(X, lengths, hyper, Yp_all, Yv_all, jitter=config.jitter,

@@ -272,3 +272,61 @@ def test_objective_finite_at_every_corner_of_the_box_even_with_duplicate_frames(
         h = HyperParams.from_vector(box.constrain(raw), True)
         values.append(float(neg_log_posterior(torch.from_numpy(X), h, data)))
     assert np.all(np.isfinite(values))
+
+
+# ----------------------------------------------------------------------- projected features
+def _basis(Yv, rank):
+    from hulltrack.motion.gpdm.train import feature_basis
+
+    U, C, share = feature_basis(Yv - Yv.mean(0), rank)
+    return U, C, share
+
+
+@pytest.mark.parametrize("n,dv", [(30, 80), (60, 1152)])
+def test_projected_feature_term_at_full_rank_is_the_exact_term(rng, n, dv):
+    """``GPDMConfig.feature_rank``'s projected term (``_ProjectedProfiledNLL``) keeps every
+    column's profiled scale: with a basis spanning the columns it is the exact objective,
+    value and gradients (to rounding)."""
+    lengths = (n // 2, n - n // 2)
+    X, Yp, Yv = _problem(rng, lengths, dp=51, dv=dv, d=6)
+    Yv = Yv - Yv.mean(0)
+    U, C, share = _basis(Yv, n)
+    assert U.shape == (n, n - 1) and np.allclose(share, 1.0)
+    np.testing.assert_allclose(U.T @ U, np.eye(n - 1), atol=1e-10)
+    settings = ObjectiveSettings(lambda_v=51 / dv)
+    out = []
+    for data in (GPDMData.create(Yp, Yv, lengths), GPDMData.create(Yp, Yv, lengths, (U, C))):
+        Xt = torch.from_numpy(X).requires_grad_(True)
+        v = _hyper(NATURAL).to_vector().clone().requires_grad_(True)
+        val = objective_terms(Xt, HyperParams.from_vector(v, True), data, settings)["total"]
+        val.backward()
+        out.append((float(val.detach()), Xt.grad, v.grad))
+    (a, gx, gv), (b, hx, hv) = out
+    assert a == pytest.approx(b, rel=1e-9)
+    assert torch.allclose(gx, hx, rtol=1e-6, atol=1e-7 * float(hx.abs().max()))
+    assert torch.allclose(gv, hv, rtol=1e-6, atol=1e-7 * float(hv.abs().max()))
+
+
+def test_projected_feature_term_gradient_matches_finite_differences(rng):
+    """At a rank below the columns' the projected term is another function; its hand-written
+    gradient is still exact (finite differences), and each column stays scale-free: scaling
+    one column by c shifts the term by N log c, as the exact term."""
+    lengths = (5, 4)
+    X, Yp, Yv = _problem(rng, lengths, dp=3, dv=12, d=2)
+    U, C, _ = _basis(Yv, 3)
+    assert U.shape == (9, 3)
+    data = GPDMData.create(Yp, Yv, lengths, (U, C))
+    settings = ObjectiveSettings(lambda_v=0.6)
+    Xt = torch.from_numpy(X).requires_grad_(True)
+    v = _hyper(NATURAL).to_vector().clone().requires_grad_(True)
+    f = lambda x, h: neg_log_posterior(x, HyperParams.from_vector(h, True), data, settings)
+    assert torch.autograd.gradcheck(f, (Xt, v), eps=1e-6, atol=1e-6, rtol=1e-5)
+    C2 = C.copy()
+    C2[:, 4] *= 10.0
+    h = _hyper(NATURAL)
+    base = objective_terms(torch.from_numpy(X), h, data, settings)["feature"]
+    other = objective_terms(torch.from_numpy(X), h,
+                            GPDMData.create(Yp, Yv, lengths, (U, C2)), settings)["feature"]
+    assert float(other - base) == pytest.approx(0.6 * 9 * math.log(10.0), rel=1e-9)
+    with pytest.raises(ValueError, match="feature_basis"):
+        GPDMData.create(Yp, Yv, lengths, (U[:5], C))

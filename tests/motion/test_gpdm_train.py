@@ -304,41 +304,48 @@ def test_cmu_35_01_walk_closes_a_loop_and_reconstructs(shared_data):
 
 # ----------------------------------------------------------------------------- feature rank
 @pytest.mark.parametrize("n,dim", [(12, 30), (30, 12)])
-def test_principal_scores_keep_the_gram_matrix_on_both_routes(rng, n, dim):
-    """Scores of full rank reproduce Yc Yc^T (so every distance between samples); a lower
-    rank keeps the largest-variance part, with the fraction of variance reported."""
+def test_feature_basis_spans_the_columns_at_full_rank(rng, n, dim):
+    """The basis is orthonormal; at full rank it spans every centred column (each keeps all
+    its energy); at a lower rank it keeps the directions shared by the unit columns, and
+    each column's share is its projection's energy over its own."""
     Yc = rng.standard_normal((n, dim)) * np.linspace(3.0, 0.1, dim)
     Yc -= Yc.mean(0)
-    full, kept = train_mod.principal_scores(Yc, max(n, dim))
-    # centred rows span n - 1 dimensions at most: the null component is dropped
-    assert full.shape == (n, min(n - 1, dim)) and kept == pytest.approx(1.0)
-    np.testing.assert_allclose(full @ full.T, Yc @ Yc.T, atol=1e-9 * np.abs(Yc @ Yc.T).max())
-    low, kept3 = train_mod.principal_scores(Yc, 3)
-    s = np.linalg.svd(Yc, compute_uv=False)
-    assert low.shape == (n, 3)
-    np.testing.assert_allclose(np.sort(np.linalg.norm(low, axis=0))[::-1], s[:3], rtol=1e-9)
-    assert kept3 == pytest.approx(float(np.sum(s[:3] ** 2) / np.sum(s**2)), rel=1e-9)
+    U, C, share = train_mod.feature_basis(Yc, max(n, dim))
+    # centred rows span n - 1 dimensions at most: the null direction is dropped
+    assert U.shape == (n, min(n - 1, dim)) and C.shape == (U.shape[1], dim)
+    np.testing.assert_allclose(U.T @ U, np.eye(U.shape[1]), atol=1e-10)
+    np.testing.assert_allclose(U @ C, Yc, atol=1e-9 * np.abs(Yc).max())
+    np.testing.assert_allclose(share, 1.0, atol=1e-9)
+    U3, C3, share3 = train_mod.feature_basis(Yc, 3)
+    assert U3.shape == (n, 3)
+    np.testing.assert_allclose(share3, np.sum(C3**2, 0) / np.sum(Yc**2, 0), rtol=1e-9)
+    assert np.all(share3 <= 1.0 + 1e-12)
+    # the loudness of a column does not move the basis (the objective is scale-free per column)
+    Ys = Yc * rng.uniform(0.1, 10.0, dim)
+    np.testing.assert_allclose(np.abs(train_mod.feature_basis(Ys, 3)[0]), np.abs(U3), atol=1e-9)
 
 
 def test_feature_rank_above_the_frames_rank_trains():
-    """A rank above what N centred frames span (N - 1) keeps the N - 1 scores that carry
-    variance, and the objective stays finite (a null score column made it -inf)."""
+    """A rank above what N centred frames span (N - 1) keeps the N - 1 directions that carry
+    variance: every column keeps all its energy, and the objective stays finite."""
     P, F = feature_data()
     n = 20
     _model, rep = fit_gpdm([P[:n]], [F[:n]], GPDMConfig(max_iter=5, feature_rank=n + 5))
-    assert rep["objective_feature_dims"] == n - 1
-    assert math.isfinite(rep["objective"]) and rep["feature_variance_kept"] == pytest.approx(1.0)
+    assert rep["objective_feature_rank"] == n - 1
+    assert math.isfinite(rep["objective"]) and rep["feature_energy_kept"] == pytest.approx(1.0)
 
 
-def test_feature_rank_trains_on_scores_but_the_model_keeps_every_feature():
+def test_feature_rank_projects_the_columns_but_the_model_keeps_every_feature():
     P, F = feature_data()
     full, rep_full = fit_gpdm([P], [F], GPDMConfig(max_iter=5))
     same, _ = fit_gpdm([P], [F], GPDMConfig(max_iter=5, feature_rank=F.shape[1]))
     assert torch.equal(full.X, same.X)  # a rank >= D_V is the default
     model, rep = fit_gpdm([P], [F], GPDMConfig(max_iter=30, feature_rank=8))
-    assert rep["objective_feature_dims"] == 8 and rep_full["objective_feature_dims"] == F.shape[1]
-    assert 0.5 < rep["feature_variance_kept"] <= 1.0
-    assert rep["lambda_v"] == pytest.approx(51 / 8)
+    assert rep["objective_feature_rank"] == 8 and rep_full["objective_feature_rank"] is None
+    # every column stays in the term, with its own scale: lambda_V is the full objective's
+    assert rep["objective_feature_dims"] == F.shape[1] == rep_full["objective_feature_dims"]
+    assert rep["lambda_v"] == pytest.approx(rep_full["lambda_v"])
+    assert 0.3 < rep["feature_energy_kept"] <= 1.0
     assert model.feature_dim == F.shape[1]
     recon = model.feature_mean(model.X).numpy()
     assert np.sqrt(np.mean((recon - F) ** 2)) < 0.1 * F.std()
