@@ -24,17 +24,25 @@ Decisions
   fixed: largest loading positive), plus seeded noise of relative size ``init_noise`` (it
   breaks the symmetry of unused dimensions), scaled to rms latent_scale.
 - Feature rank (``feature_rank``, an approximation, off by default: the paper's GPDM sees every
-  feature dimension). When set to r, the feature GP of the *objective* sees the first r
-  principal scores of the centred active feature columns (N x r, from an eigendecomposition
-  of the smaller of their two Gram matrices) instead of the D_V columns, and lambda_V =
-  feature_weight * D_P / r; its cost per evaluation drops from O(N^2 D_V) to O(N^2 r). The
-  fitted model (``GPDM.build``) still holds every feature column, so f_O^V and the tracker's
-  Eq. 1 distance are in the full feature space; only X and the hyper-parameters learnt differ.
-  It is not the same objective at full rank: the objective profiles one scale per feature
-  column (Wang et al.'s closed-form W), which a rotation to principal scores does not keep,
-  and lambda_V weighs the r scores as D_V columns. Measured on tracking (the tuning spec's
-  quick banks, M5, seeds 0-2: four cross-subject clips 69.6 mm with every feature, 76.0 at
-  rank 32, 122.8 at rank 128), it costs accuracy: off.
+  feature dimension). When set to r, the feature term of the *objective* sees each centred
+  active feature column y_d as its projection U c_d onto r directions U (N x r, orthonormal):
+  the first principal directions of the columns scaled to unit norm (``feature_basis``; the
+  profiled objective is scale-free per column, so loud columns must not choose them).
+  Every column keeps its own profiled scale (q_d = c_d^T U^T K^{-1} U c_d,
+  ``objective._ProjectedProfiledNLL``) and lambda_V stays the full objective's, so at r >=
+  rank (N - 1 for centred data) it is the full objective, to rounding; the cost per
+  evaluation drops from O(N^3 + N^2 D_V) to O(N^3 + N^2 r + r^2 D_V). The fitted model
+  (``GPDM.build``) still holds every feature column, so f_O^V and the tracker's Eq. 1
+  distance are in the full feature space; only X and the hyper-parameters learnt differ.
+  (An earlier form fed the objective r principal scores instead of the columns: one profiled
+  scale per score, not per column, and lambda_V = D_P / r; it cost 6-50 mm on tracking.)
+  Measured on the tuning sets (``tools/experiment/tuning.toml`` quick banks, M5, seeds 0-7;
+  four cross-subject clips / the 13_31 window, mm): every feature 65.8 / 162.5, rank 32
+  66.3 / 162.3, rank 64 66.8 / 163.0, rank 128 65.8 / 163.0; but the demo (seed 0) M5 13.5
+  -> 17.7 mm at rank 32 (M3 15.7 -> 36.2), 12.9 at rank 128, where its models of fewer than
+  129 samples are exact. Training time (bench/train.py, 6 actions of 100 frames to the stop
+  rule, separate runs, load 1.6-3.6): the independent route 85.0 CPU s with every feature,
+  40.9 at rank 32, 62.5 at rank 128. Not free at 32, so it stays off.
 - NaN guard: an evaluation that fails (non-finite value or a failed Cholesky) stops the
   optimization; the best finite point seen is kept and the report says ``stopped: "nan"``.
 """
@@ -93,9 +101,10 @@ class GPDMConfig:
         model and a unified model of all frames are stopped alike.
     stall_window : iterations over which rel_tolerance is judged (checked every ``chunk``).
     chunk : L-BFGS iterations between progress reports / NaN checks.
-    feature_rank : None (default, every feature column) or r: the objective's feature GP
-        sees the first r principal scores of the features (an approximation, see the module
-        docstring; the fitted model keeps every column).
+    feature_rank : None (default, every feature column) or r: the objective's feature term
+        sees each column's projection onto r shared directions, each column keeping its own
+        profiled scale (an approximation, exact at r >= N - 1, see the module docstring; the
+        fitted model keeps every column).
     num_threads : torch threads during the fit, restored afterwards (None: leave torch's
         setting). **Decided** 1: at these sizes (N <= a few thousand) threads gain little, and
         on a shared 2-core machine a busy second core makes each OpenMP region wait, which
