@@ -192,18 +192,24 @@ def test_hand_written_gradients_equal_autograd_of_the_plain_objective(rng, n, dv
     X, Yp, Yv = _problem(rng, lengths, dp=51, dv=dv, d=6)
     data = GPDMData.create(Yp, Yv, lengths)
     settings = ObjectiveSettings(lambda_v=51 / dv)
-    grads = []
-    for fn in (lambda x, h: objective_terms(x, h, data, settings)["total"],
-               lambda x, h: _autograd_objective(x, h, data, settings)):
+    _assert_same_value_and_gradients(
+        X, lambda x, h: objective_terms(x, h, data, settings)["total"],
+        lambda x, h: _autograd_objective(x, h, data, settings), rel=1e-12, grad_rel=1e-9)
+
+
+def _assert_same_value_and_gradients(X, f, g, rel: float, grad_rel: float) -> None:
+    """f and g of (X, hyper-parameters) agree in value (``rel``) and in both gradients."""
+    out = []
+    for fn in (f, g):
         Xt = torch.from_numpy(X).requires_grad_(True)
         v = _hyper(NATURAL).to_vector().clone().requires_grad_(True)
         val = fn(Xt, HyperParams.from_vector(v, True))
         val.backward()
-        grads.append((float(val.detach()), Xt.grad, v.grad))
-    (a, gx, gv), (b, hx, hv) = grads
-    assert a == pytest.approx(b, rel=1e-12)
-    assert torch.allclose(gx, hx, rtol=1e-9, atol=1e-9 * float(hx.abs().max()))
-    assert torch.allclose(gv, hv, rtol=1e-9, atol=1e-9 * float(hv.abs().max()))
+        out.append((float(val.detach()), Xt.grad, v.grad))
+    (a, gx, gv), (b, hx, hv) = out
+    assert a == pytest.approx(b, rel=rel)
+    assert torch.allclose(gx, hx, rtol=grad_rel, atol=grad_rel * float(hx.abs().max()))
+    assert torch.allclose(gv, hv, rtol=grad_rel, atol=grad_rel * float(hv.abs().max()))
 
 
 def test_invariant_to_rescaling_an_output_dimension(rng):
@@ -294,17 +300,11 @@ def test_projected_feature_term_at_full_rank_is_the_exact_term(rng, n, dv):
     assert U.shape == (n, n - 1) and np.allclose(share, 1.0)
     np.testing.assert_allclose(U.T @ U, np.eye(n - 1), atol=1e-10)
     settings = ObjectiveSettings(lambda_v=51 / dv)
-    out = []
-    for data in (GPDMData.create(Yp, Yv, lengths), GPDMData.create(Yp, Yv, lengths, (U, C))):
-        Xt = torch.from_numpy(X).requires_grad_(True)
-        v = _hyper(NATURAL).to_vector().clone().requires_grad_(True)
-        val = objective_terms(Xt, HyperParams.from_vector(v, True), data, settings)["total"]
-        val.backward()
-        out.append((float(val.detach()), Xt.grad, v.grad))
-    (a, gx, gv), (b, hx, hv) = out
-    assert a == pytest.approx(b, rel=1e-9)
-    assert torch.allclose(gx, hx, rtol=1e-6, atol=1e-7 * float(hx.abs().max()))
-    assert torch.allclose(gv, hv, rtol=1e-6, atol=1e-7 * float(hv.abs().max()))
+    full, projected = GPDMData.create(Yp, Yv, lengths), GPDMData.create(Yp, Yv, lengths, (U, C))
+    _assert_same_value_and_gradients(
+        X, lambda x, h: objective_terms(x, h, full, settings)["total"],
+        lambda x, h: objective_terms(x, h, projected, settings)["total"], rel=1e-9,
+        grad_rel=1e-6)
 
 
 def test_projected_feature_term_gradient_matches_finite_differences(rng):
