@@ -52,20 +52,20 @@ def _tiny_spec(tmp_path):
 
 
 @pytest.mark.slow
-def test_same_tables_whatever_the_number_of_workers(shared_data, tmp_path, monkeypatch):
+def test_same_tables_whatever_the_number_of_workers(shared_data, tmp_path):
     """The two-worker run reuses the one-job run's rendered and described captures (they
     are cached by their spec; rendering is seeded per capture): what runs on the workers
     is the banks, the tracks and the floors, the steps the graph makes parallel."""
     spec = _tiny_spec(tmp_path)
-    monkeypatch.setattr(experiment_run, "load_spec", lambda: spec)
     results = {}
     for jobs in (1, 2):
         if jobs == 2:
             shutil.copytree(tmp_path / "jobs1" / "captures", tmp_path / "jobs2" / "captures")
         results[jobs] = experiment_run.run_experiment(
             shared_data, tmp_path / f"jobs{jobs}", quick=True, sets=[2], progress=False,
-            protocol="paper", jobs=jobs)
+            protocol="paper", jobs=jobs, spec_file=spec.path)
     one, two = results[1], results[2]
+    assert one["meta"]["spec"] == str(spec.path)
     assert one["meta"]["jobs"] == 1 and two["meta"]["jobs"] == 2
     for key in ("tables", "selection", "per_sequence", "reference", "budget"):
         assert one.get(key) == two.get(key), key
