@@ -359,3 +359,12 @@ def test_the_budget_names_actions_beside_the_methods():
     md = format_markdown(to_jsonable(res))
     assert "Naming the action, volume, paper protocol" in md
     assert "| Set2 T2 | 100 | 67 | 67 | 75 | 75 | 75 | 75 | 75 |" in md
+
+
+def test_a_run_without_paper_values_shows_none():
+    """Tables 1 and 2 show the run's own paper values in parentheses; a run of an experiment
+    file without [paper] shows none, not the built-in sets.toml's (Set2 T2: 39, 38, ...)."""
+    r = to_jsonable(_results(_records()))
+    assert "(25)" in format_markdown(r)
+    md = format_markdown(r | {"paper": {}})
+    assert "(25)" not in md and "(39)" not in md
