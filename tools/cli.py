@@ -200,6 +200,36 @@ def _frames(text: str) -> slice:
         raise argparse.ArgumentTypeError(f"frames must be A:B, got {text!r}") from exc
 
 
+def _labels(text: str) -> list[tuple[str, int, int | None]]:
+    """``--labels``: "walk" (every frame) or "walk:0-120,run:120-" (frame ranges [A, B) of
+    the rendered frames, B empty: to the end) -> [(action, A, B or None)]; the ranges are
+    checked against the frame count when the motion is known (``commands.frame_labels``)."""
+    out: list[tuple[str, int, int | None]] = []
+    for part in text.split(","):
+        name, colon, span = part.strip().partition(":")
+        if not name:
+            raise argparse.ArgumentTypeError(f"labels: an action name is missing in {text!r}")
+        if not colon:
+            if "," in text:
+                raise argparse.ArgumentTypeError(
+                    f"labels: {name!r} is not ACTION:A-B (a bare action, alone, labels every "
+                    "frame)")
+            out.append((name, 0, None))
+            continue
+        a, dash, b = span.partition("-")
+        try:
+            out.append((name, int(a), int(b) if b else None))
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(
+                f"labels: {part.strip()!r} is not ACTION:A-B (frames A to B)") from exc
+        if not dash:
+            raise argparse.ArgumentTypeError(f"labels: {part.strip()!r} is not ACTION:A-B")
+    if len(out) > 1 and any(b is None for _, _, b in out[:-1]):
+        raise argparse.ArgumentTypeError(f"labels: only the last range may run to the end "
+                                         f"({text!r})")
+    return out
+
+
 # --------------------------------------------------------------------------- the parser
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """The description and epilog as written; "(default: X)" after an option's help when it
@@ -344,6 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame range of the motion (default: all)")
     p.add_argument("--frames-per-action", type=positive_int, default=90,
                    help="frames of each procedural action")
+    p.add_argument("--labels", type=_labels, metavar="ACTION[:A-B],...",
+                   help="the true action of every frame, for evaluate's selection figures: "
+                        "one action (walk) or frame ranges of the rendered frames "
+                        "(walk:0-120,run:120-); default: the mocap's own labels (procedural "
+                        "motions have them, a BVH has none)")
     p.add_argument("--body", choices=tuple(SUBJECTS), default="training",
                    help="procedural body proportions (the training or the test subject)")
     p.add_argument("--placement", choices=("treadmill", "world"), default="treadmill",

@@ -9,6 +9,7 @@ import argparse
 import json
 import logging
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -66,7 +67,24 @@ def _motion_from_args(args: argparse.Namespace):
         if stop <= start:
             raise UserError(f"--frames selects no frame of the {len(motion)}-frame motion")
         motion = motion.slice(start, stop)
+    if getattr(args, "labels", None):
+        motion = replace(motion, labels=frame_labels(args.labels, len(motion)))
     return motion
+
+
+def frame_labels(ranges: list[tuple[str, int, int | None]], n: int) -> list[str]:
+    """One action per frame from ``--labels``' ranges [(action, A, B or None: the end)]: they
+    must cover the n frames once each, in order."""
+    out: list[str] = []
+    for name, a, b in ranges:
+        b = n if b is None else b
+        if a != len(out) or not a < b <= n:
+            raise UserError(f"--labels: {name}:{a}-{b if b != n else ''} does not continue the "
+                            f"ranges at frame {len(out)} within the {n} frames")
+        out += [name] * (b - a)
+    if len(out) != n:
+        raise UserError(f"--labels: frames {len(out)}-{n} have no action")
+    return out
 
 
 def cmd_synth(args: argparse.Namespace) -> int:

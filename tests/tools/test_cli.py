@@ -410,3 +410,28 @@ def test_synth_choices_are_the_studios_own():
                  if a[0] == "synth")[1]
     choices = {a.dest: tuple(a.choices) for a in synth._actions if a.choices}
     assert choices["rig"] == RIGS and choices["placement"] == PLACEMENTS
+
+
+def test_synth_labels_every_frame_for_evaluate(tmp_path, capsys):
+    """``synth --labels``: one action for every frame, or ranges that cover the rendered
+    frames once each; the capture keeps them (evaluate's selection figures read them); a
+    gap, an overlap or a range past the end is one line naming the range, and nothing is
+    written."""
+    from hulltrack.tools.io.capture import Capture
+
+    base = ["synth", "--motion", "walk", "--frames-per-action", "45", "--frames", "40:45",
+            "--size", "80x60", "--cameras", "4", "-q"]
+    for spec, want in (("jog", ["jog"] * 5), ("walk:0-2,run:2-", ["walk"] * 2 + ["run"] * 3),
+                       ("a:0-1,b:1-4,c:4-5", ["a", "b", "b", "b", "c"])):
+        out = tmp_path / spec.replace(":", "_").replace(",", "_")
+        code, _, err = _run(capsys, [*base, "--labels", spec, "--out", str(out)])
+        assert code == 0 and err == ""
+        assert Capture.open(out).labels == want
+    for spec, where in (("walk:0-2,run:3-", "run:3-"), ("walk:0-3,run:2-", "run:2-"),
+                        ("walk:0-9", "walk:0-9"), ("walk:0-2,run:2-4", "frames 4-5")):
+        out = tmp_path / "bad"
+        code, _, err = _run(capsys, [*base, "--labels", spec, "--out", str(out)])
+        assert code == 2 and ONE_ERROR_LINE.match(err) and where in err, (spec, err)
+        assert not out.exists()
+    err = _usage_error(capsys, [*base, "--labels", "walk:0-2,run", "--out", str(tmp_path / "x")])
+    assert "ACTION:A-B" in err

@@ -460,7 +460,7 @@ def format_markdown(results: dict) -> str:
     spec = load_spec()
     meta = results.get("meta", {})
     # a run of an experiment file without [paper] has {}: not the built-in sets' values
-    paper = results["paper"] if "paper" in results else spec.paper
+    paper = results.get("paper", spec.paper)
     lines = ["# The paper's experiment on real mocap (Tables 1, 2 and Figure 14)", ""]
     if meta:
         lines += _header(meta, spec.settings.transition_frames)
