@@ -278,19 +278,20 @@ def describe(cap: Capture, recon: ReconSettings = DEFAULT_RECON, feature: str = 
                            "right?)")
     where = feature_entry(cap, hull_where, feature, camera, volume_norm)
 
-    scale: list[np.ndarray] = []  # the subject scale, once, when the features are computed
+    scale: np.ndarray | None = None  # the subject scale, once, when the features are computed
 
     def compute():
+        nonlocal scale
         if feature == "volume":
             if volume_norm in SCALE_RULES:
-                scale.append(np.asarray(hull_scale(hulls, volume_norm)))
-            return volume_frames(hulls, volume_norm, *scale)
+                scale = np.asarray(hull_scale(hulls, volume_norm))
+            return volume_frames(hulls, volume_norm, scale)
         silhouettes = hull_where.file("silhouettes")
         return shape_context_frames((i, load_silhouette(silhouettes, i, camera))
                                     for i in range(len(hulls)))
 
     def collect(frames) -> FeatureSet:
-        return replace(collect_features(feature, frames, camera), scale=next(iter(scale), None))
+        return replace(collect_features(feature, frames, camera), scale=scale)
 
     stage = cache.Stage("features.npz", compute, collect, replay_features, save_features,
                         load_features)

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.spatial.distance import cdist
 
 from hulltrack.motion.skeleton import POSE_DIM
 from hulltrack.tracker.config import TrackerConfig
@@ -36,7 +37,7 @@ from hulltrack.tracker.protocols import ActionModelLike, BankLike
 from hulltrack.tracker.refine import refine_latent
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["BankStateSpace", "LatentModel", "median_step", "model_bounds"]
+__all__ = ["BankStateSpace", "LatentModel", "median_step", "model_bounds", "sample_labels"]
 
 
 def _np(a: Any) -> np.ndarray:
@@ -124,6 +125,13 @@ class LatentModel:
             # a degenerate model (one sample, constant latents): fall back to its latent std
             s = float(np.mean(self.X_np.std(axis=0))) or 1e-3
         return s
+
+
+def sample_labels(X: np.ndarray, labels: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(Q,) the label of the training sample nearest (Euclidean, latent space) to each of the
+    (Q, d) ``points``, among a model's (N, d) samples ``X`` and their (N,) ``labels``: how a
+    latent point is named (``BankStateSpace.action``, the budget's model floor)."""
+    return np.asarray(labels)[cdist(np.atleast_2d(points), X, "sqeuclidean").argmin(axis=1)]
 
 
 class BankStateSpace:
@@ -456,5 +464,4 @@ class BankStateSpace:
         m = self.models[k]
         if self.bank_kind == "independent" and self.config.action_label == "model":
             return m.name
-        j = int(np.argmin(np.sum((m.X_np - xbar) ** 2, axis=1)))
-        return str(m.pose_label[j])
+        return str(sample_labels(m.X_np, m.pose_label, xbar[None])[0])

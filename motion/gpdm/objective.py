@@ -399,12 +399,19 @@ def projected_observation_nll(X: Tensor, U: Tensor, C: Tensor, log_lengthscale: 
     """``observation_nll`` of the columns U C (``_ProjectedProfiledNLL``): the feature term
     with ``GPDMConfig.feature_rank``. U (N, r) orthonormal, C (r, D) the columns'
     coefficients."""
-    n, dim = U.shape[0], C.shape[1]
+    K, const = _observation_kernel(X, C.shape[1], log_lengthscale, log_noise, jitter, sqdist)
+    return _ProjectedProfiledNLL.apply(K, U.contiguous(), C.contiguous()) + const
+
+
+def _observation_kernel(X: Tensor, dim: int, log_lengthscale: Tensor, log_noise: Tensor,
+                        jitter: float, sqdist: Tensor | None) -> tuple[Tensor, float]:
+    """The observation GP's kernel matrix on X and the profiled objective's constant for
+    ``dim`` output columns."""
+    n = X.shape[0]
     kern = RBFKernel(torch.zeros((), dtype=X.dtype), log_lengthscale)
     sq = squared_distances(X, X) if sqdist is None else sqdist
     K = add_diagonal(kern.from_sqdist(sq), torch.exp(log_noise), jitter)
-    const = 0.5 * n * dim * (1.0 + math.log(2 * math.pi) - math.log(n))
-    return _ProjectedProfiledNLL.apply(K, U.contiguous(), C.contiguous()) + const
+    return K, 0.5 * n * dim * (1.0 + math.log(2 * math.pi) - math.log(n))
 
 
 def observation_nll(X: Tensor, Y: Tensor, log_lengthscale: Tensor, log_noise: Tensor,
@@ -413,11 +420,7 @@ def observation_nll(X: Tensor, Y: Tensor, log_lengthscale: Tensor, log_noise: Te
 
     ``sqdist``: the squared distances of X if already computed (shared by the two spaces).
     """
-    n, dim = Y.shape
-    kern = RBFKernel(torch.zeros((), dtype=X.dtype), log_lengthscale)
-    sq = squared_distances(X, X) if sqdist is None else sqdist
-    K = add_diagonal(kern.from_sqdist(sq), torch.exp(log_noise), jitter)
-    const = 0.5 * n * dim * (1.0 + math.log(2 * math.pi) - math.log(n))
+    K, const = _observation_kernel(X, Y.shape[1], log_lengthscale, log_noise, jitter, sqdist)
     return _ProfiledNLL.apply(K, Y.contiguous()) + const
 
 

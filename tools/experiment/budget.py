@@ -21,7 +21,9 @@ from hulltrack.motion.registry import METHODS
 from hulltrack.tools.experiment.records import (
     BUDGET,
     FEATURE_OPTIMUM,
+    FIGURE_NAMES,
     MODEL_FLOOR,
+    NAMING,
     NEAREST_POSE,
     ORACLE,
     Record,
@@ -185,8 +187,7 @@ def check_targets(results: dict, targets: Targets | None = None, protocol: str =
             "M5_selection_away": None if sel is None else float(sel),
             "M5_selects": None if sel is None else bool(sel >= targets.selection),
             "selection_budget_away": {c: v for c, v in (budget.get(row, {}).get(
-                "selection_away") or {}).items() if c in (NEAREST_POSE, MODEL_FLOOR,
-                                                          FEATURE_OPTIMUM)},
+                "selection_away") or {}).items() if c in NAMING},
             "oracle_mm": budget.get(row, {}).get(ORACLE),
             "feature_optimum_mm": budget.get(row, {}).get(FEATURE_OPTIMUM),
             "paper_M5_mm": None if paper_m5 is None else float(paper_m5[METHODS.index("M5")]),
@@ -196,9 +197,6 @@ def check_targets(results: dict, targets: Targets | None = None, protocol: str =
                         "model_floor": targets.model_floor, "selection": targets.selection}})
     return out
 
-
-_NAMED = {NEAREST_POSE: "nearest training pose", MODEL_FLOOR: "model floor",
-          FEATURE_OPTIMUM: "feature optimum"}
 
 TESTS = ("M5_lowest", "M5_below_M3", "M5_near_floor", "M5_near_model_floor", "M5_selects")
 """The pass / fail entries of a ``check_targets`` row."""
@@ -231,7 +229,7 @@ def missed_target_notes(targets: list[dict]) -> list[str]:
         named = t.get("selection_budget_away") or {}
         if t.get("M5_selects") is False and named:
             parts.append("of those frames " + ", ".join(
-                f"the {_NAMED[c]} names it on {100 * v:.0f}%" for c, v in named.items()
+                f"the {FIGURE_NAMES[c]} names it on {100 * v:.0f}%" for c, v in named.items()
                 if v is not None))
         steps = []
         if near is not None and model is not None:

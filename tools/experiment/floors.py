@@ -25,6 +25,7 @@ from hulltrack.motion.bank import ModelBank
 from hulltrack.motion.skeleton import Motion
 from hulltrack.tracker.budget import feature_optimum, representation_floor_mm
 from hulltrack.tracker.budget import model_floor_mm as _model_floor
+from hulltrack.tracker.state_space import sample_labels
 
 __all__ = ["feature_optimum_mm", "model_floor_mm", "nearest_pose_mm", "scored_frames"]
 
@@ -77,9 +78,8 @@ def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]
     for i, (m, (_, x)) in enumerate(zip(bank.models, found)):
         at = k == i
         if at.any():
-            X = np.asarray(m.gpdm.X)
-            near = ((x[at][:, None] - X[None]) ** 2).sum(-1).argmin(1)
-            action[at] = np.asarray(bank.pose_labels(i), dtype=object)[near]
+            action[at] = sample_labels(np.asarray(m.gpdm.X),
+                                       np.asarray(bank.pose_labels(i), dtype=object), x[at])
     out[~np.isin(labels, names)] = np.nan
     return out, action
 

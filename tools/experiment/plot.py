@@ -110,11 +110,9 @@ _BARS = (("nearest_pose", "nearest training pose", "0.75"),
          ("M5", "M5", "tab:red"))
 
 
-# the budget's selection half: who names the true action, away from transitions
-_NAMING_BARS = (("nearest_pose", "nearest training pose", "0.75"),
-                ("model_floor", "model floor", "tab:green"),
-                ("feature_optimum", "feature optimum", "tab:olive"),
-                ("M5", "M5", "tab:red"))
+# the budget's selection half: who names the true action, away from transitions (the
+# oracle track's model is held to the true action's, so it names nothing of its own)
+_NAMING_BARS = tuple(b for b in _BARS if b[0] != "oracle")
 
 
 def _naming_panel(ax, protocol: str, feature: str, table: dict,

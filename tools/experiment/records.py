@@ -20,7 +20,8 @@ import numpy as np
 
 from hulltrack.tracker.metrics import transition_mask
 
-__all__ = ["BUDGET", "FEATURE_OPTIMUM", "MODEL_FLOOR", "NEAREST_POSE", "ORACLE", "SELECTION_MARGIN", "Record",
+__all__ = ["BUDGET", "FEATURE_OPTIMUM", "FIGURE_NAMES", "MODEL_FLOOR", "NAMING", "NEAREST_POSE",
+           "ORACLE", "SELECTION_MARGIN", "Record",
            "SequenceInfo", "selection_accuracy"]
 
 NEAREST_POSE = "nearest_pose"
@@ -33,6 +34,11 @@ ORACLE = "oracle"
 """The ``method`` of the oracle-selection track (``tools.pipeline.track(oracle=True)``)."""
 BUDGET = (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM, ORACLE)
 """The error budget's figures beside the methods, in the budget table's order."""
+NAMING = (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM)
+"""The budget figures that name an action per frame (the budget's selection half)."""
+FIGURE_NAMES = {NEAREST_POSE: "nearest training pose", MODEL_FLOOR: "model floor",
+                FEATURE_OPTIMUM: "feature optimum", ORACLE: "oracle selection"}
+"""How the tables and notes call the budget's figures."""
 
 SELECTION_MARGIN = 15
 """Frames either side of a change of label left out of "away from transitions" (as

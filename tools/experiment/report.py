@@ -28,7 +28,9 @@ from hulltrack.tools.experiment.budget import (
 from hulltrack.tools.experiment.plot import Figure14
 from hulltrack.tools.experiment.records import (
     FEATURE_OPTIMUM,
+    FIGURE_NAMES,
     MODEL_FLOOR,
+    NAMING,
     NEAREST_POSE,
     ORACLE,
     SELECTION_MARGIN,
@@ -49,9 +51,6 @@ NO_MODEL_RULE = (
     "user tracking an action the bank does not know expects no figure of merit for it. The "
     "'no model' columns count those frames.")
 """How frames without a model are treated (said in tables.md)."""
-
-_NAMES = {NEAREST_POSE: "nearest training pose", MODEL_FLOOR: "model floor",
-          FEATURE_OPTIMUM: "feature optimum", ORACLE: "oracle selection"}
 
 
 def _set_results(results: dict, s: ExperimentSet, infos: list[SequenceInfo],
@@ -261,7 +260,7 @@ def _budget_tables(results: dict) -> list[str]:
     for protocol, by_feature in budget.items():
         for feature, table in by_feature.items():
             lines += [f"### {feature}, {protocol} protocol", "",
-                      "| | " + " | ".join(_NAMES.get(c, c) for c in cols)
+                      "| | " + " | ".join(FIGURE_NAMES.get(c, c) for c in cols)
                       + " | frames | M5 selection away (%) |", "|---" * (len(cols) + 3) + "|"]
             for row, cells in table.items():
                 sel = (cells.get("selection_away") or {}).get("M5")
@@ -273,7 +272,7 @@ def _budget_tables(results: dict) -> list[str]:
     return lines
 
 
-_NAMING = (NEAREST_POSE, MODEL_FLOOR, FEATURE_OPTIMUM, *METHODS)
+_NAMING = (*NAMING, *METHODS)
 """The naming table's columns: the budget figures that name an action, then M1-M5."""
 
 
@@ -281,7 +280,7 @@ def _naming_table(feature: str, protocol: str, table: dict) -> list[str]:
     """The selection half of the budget: per row, the share of frames away from transitions
     on which each figure names the true action (its pose's action), beside the methods'."""
     rows = [(row, cells.get("selection_away") or {}) for row, cells in table.items()]
-    if not any(any(c in sel for c in _NAMING[:3]) for _, sel in rows):
+    if not any(any(c in sel for c in NAMING) for _, sel in rows):
         return []
     lines = [(f"Naming the action, {feature}, {protocol} protocol: frames away from "
               f"transitions ({SELECTION_MARGIN} either side) on which each names the true "
@@ -290,7 +289,7 @@ def _naming_table(feature: str, protocol: str, table: dict) -> list[str]:
               "what one frame's features tell, with no dynamics. A method above the first "
               "two names the action from the motion over time, which no single pose shows."),
              "",
-             "| | " + " | ".join(_NAMES.get(c, c) for c in _NAMING) + " |",
+             "| | " + " | ".join(FIGURE_NAMES.get(c, c) for c in _NAMING) + " |",
              "|---" * (len(_NAMING) + 1) + "|"]
     for row, sel in rows:
         lines.append(f"| {row} | " + " | ".join(
@@ -327,7 +326,7 @@ def _protocols(results: dict) -> list[str]:
                 if any(c in r.get(p, {}) for r in rows.values() for p in ps)]
         lines += [(f"### The two protocols side by side, {feature} (RMS mm over the sequences "
                    "and frames both score)"), "",
-                  "| | " + " | ".join(f"{_NAMES.get(c, c)} ({p})" for p in ps for c in cols)
+                  "| | " + " | ".join(f"{FIGURE_NAMES.get(c, c)} ({p})" for p in ps for c in cols)
                   + " | frames | sequences |", "|---" * (len(ps) * len(cols) + 3) + "|"]
         for row, cells in rows.items():
             lines.append(f"| {row} | " + " | ".join(_fmt(cells.get(p, {}).get(c))

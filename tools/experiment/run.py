@@ -366,8 +366,8 @@ def _track_groups(run: _Run, s: ExperimentSet, info: dict[str, SequenceInfo], tr
     run.timing["budget"] += time.perf_counter() - t0
     for (g, q), (floor, optimum, seconds) in zip(floor_at, floors):
         run.work["budget"] += seconds
-        scored = scored_frames(info[q.name].labels, g.training.clips)
         labels = info[q.name].labels
+        scored = scored_frames(labels, g.training.clips)
         for name, (per_frame, named) in ((MODEL_FLOOR, floor), (FEATURE_OPTIMUM, optimum)):
             records.append(Record.reference(n, q.name, q.t, name,
                                             np.where(scored, per_frame, np.nan), g.protocol,
