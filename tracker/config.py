@@ -14,7 +14,7 @@ import torch
 
 from hulltrack.tracker.resampling import SCHEMES
 
-__all__ = ["ACTION_LABELS", "DIFFUSION_SCALES", "DTYPES", "ESTIMATES", "HEADINGS", "MODEL_MASSES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
+__all__ = ["ACTION_LABELS", "DIFFUSION_SCALES", "DTYPES", "ESTIMATES", "ESTIMATE_GUARDS", "HEADINGS", "MODEL_MASSES", "PORTAL_RULES", "SPREAD_SAMPLES", "SWITCH_SCORES",
            "TrackerConfig"]
 
 DIFFUSION_SCALES = ("step", "latent_spread", "dynamics_noise")
@@ -40,6 +40,10 @@ JUMP_MODELS = ("selected", "all")
 
 ESTIMATES = ("selected", "mixture")
 """Step 4's pose (``TrackerConfig.estimate``)."""
+
+ESTIMATE_GUARDS = ("mode", "none")
+"""What step 4 does when a model's weighted mean latent explains the frame worse than its
+best particle (``TrackerConfig.estimate_guard``)."""
 
 SPREAD_SAMPLES = ("real", "all")
 """The training latents a spread starts from (``TrackerConfig.spread_samples``)."""
@@ -148,6 +152,29 @@ class TrackerConfig:
         the particles' candidate headings either side of the predicted one.
     heading_jump : "track": the heading filter's probability a frame that the heading is
         anywhere (``tracker.heading``): how a front/back mirrored heading is left.
+    estimate_guard : "mode" (default): when Eq. 1 on the frame is lower at a model's weighted
+        mean latent than at its best particle, the model's estimate is the weighted mean of the
+        particles within ``guard_radius`` of that best particle instead (one mean-shift step
+        with a flat kernel, from the mode); "none": the paper's weighted mean latent always.
+        A model's particle cloud can be split, along its cycle or between a path and its
+        action: just after a change of action the model entered holds particles that its
+        dynamics carried without the jumps' evidence (``jump_models``), and their mean falls
+        between the parts, off the training latents, where f_O^P tends to the mean pose.
+        Found on a training-only transition check (``tools/experiment/tuning.toml`` Set 12:
+        CMU 35 walk <-> jog crossfades in a bank of subjects 7, 8 and 9): at the walk -> jog
+        switch M5's jog-model mean lay 1.3-2.4 latent units from the nearest training latent
+        and the estimate was 214-232 mm off for 3 frames, against 62-64 mm for its best
+        particle. M5, 200 particles, seeds 0-2, RMS mm, "none" -> "mode" (radius 8): Set 12
+        64.0 -> 59.4, Set 13 (the same crossfades, Set 2's CMU 35 bank) 21.1 -> 20.9, run
+        09_05 75.8 -> 72.7; the four cross-subject clips, 13_31 (163.3 -> 164.6, seeds
+        0-2) and the gait takes within 0.6 mm; the demo (seeds 0-4, 500 particles) 13.4 either
+        way. Radius 6 / 8 / 12 over those twelve checks: mean 60.6 / 60.3 / 60.5 mm ("none"
+        60.9). The baselines gain as well (Set 12, "none" -> "mode": M1 68.6 -> 64.7, M2 66.9
+        -> 63.4, M3 67.5 -> 65.3, M4 72.7 -> 71.3; Set 13 M1 26.9 -> 21.3). Needs the frame's
+        single feature: with ``heading="track"`` the paper's mean is kept.
+    guard_radius : "mode": the radius about the best particle, in units of the model's
+        diffusion (``diffusion`` x its diffusion scale; 8 at the defaults is 4 steps of the
+        training motion).
     refine_steps : step 4's local refinement (``tracker.refine``): L-BFGS iterations that move
         each model's estimate to the MAP point of Eq. 1 times the particles' Gaussian (0: the
         paper's weighted mean latent, no refinement). The particles are not changed. Off by
@@ -206,6 +233,8 @@ class TrackerConfig:
     heading_jump: float = 1e-3
     switch_rate: float = 0.1
     min_share: float = 0.2
+    estimate_guard: str = "mode"
+    guard_radius: float = 8.0
     refine_steps: int = 0
     refine_prior: float = 1.0
     jump_share: float = 0.2
@@ -225,13 +254,15 @@ class TrackerConfig:
         for name, allowed in (("portal_rule", PORTAL_RULES), ("switch_score", SWITCH_SCORES),
                               ("spread_samples", SPREAD_SAMPLES),
                               ("model_mass", MODEL_MASSES), ("estimate", ESTIMATES),
+                              ("estimate_guard", ESTIMATE_GUARDS),
                               ("action_label", ACTION_LABELS), ("heading", HEADINGS),
                               ("jump_models", JUMP_MODELS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {tuple(DTYPES)}, got {self.dtype!r}")
-        for name in ("w_v", "w_o", "sharpness", "diffusion", "spread_diffusion", "prune_ratio"):
+        for name in ("w_v", "w_o", "sharpness", "diffusion", "spread_diffusion", "prune_ratio",
+                     "guard_radius"):
             if not (getattr(self, name) >= 0 and np.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)}")
         if not 0 < self.switch_rate < 0.5:

@@ -426,8 +426,9 @@ class BankStateSpace:
                  ) -> tuple[np.ndarray, np.ndarray]:
         """Step 4: (pose (51,), mean latent (d,)): f_O^P of the likelihood-weighted mean
         latent of model k's particles (uniform weights when ``logc`` is None or vanishes).
-        With ``config.refine_steps`` and the frame's feature ``f`` (F,), the mean latent is
-        refined against the frame first (``tracker.refine.refine_latent``).
+        With the frame's feature ``f`` (F,), the mean latent is guarded first
+        (``config.estimate_guard``, ``_mode_mean``), then, with ``config.refine_steps``,
+        refined against the frame (``tracker.refine.refine_latent``).
 
         Particles at non-finite places are left out; without any, the mean is the model's
         mean training latent. A non-finite pose is replaced by ``fallback_pose`` (zeros when
@@ -443,17 +444,36 @@ class BankStateSpace:
             W = np.where(ok, W, 0.0)
             W = W / W.sum() if W.sum() > 0 else ok / max(ok.sum(), 1)
         xbar = (W[:, None] * np.where(ok[:, None], xs, 0.0)).sum(axis=0)
+        c = self.config
         if not np.all(np.isfinite(xbar)) or len(xs) == 0:
             xbar = self.models[k].X_np.mean(axis=0)
-        elif self.config.refine_steps and f is not None and logc is not None:
-            c = self.config
-            xbar = refine_latent(self.models[k].obs, xs[ok], W[ok], xbar, f, self.sigma[k],
-                                 c.refine_steps, *c.eq1_weights, c.refine_prior)
+        elif f is not None and logc is not None and np.ndim(f) == 1:
+            if c.estimate_guard == "mode":
+                xbar = self._mode_mean(k, xs[ok], W[ok], logc[b[k]:b[k + 1]][ok], xbar, f)
+            if c.refine_steps:
+                xbar = refine_latent(self.models[k].obs, xs[ok], W[ok], xbar, f, self.sigma[k],
+                                     c.refine_steps, *c.eq1_weights, c.refine_prior)
         xt = torch.as_tensor(xbar[None], dtype=self.dtype, device=self.device)
         pose = _call(self.models[k].pred.pose_mean, xt, self.dtype).double().cpu().numpy()[0]
         if pose.shape != (POSE_DIM,) or not np.all(np.isfinite(pose)):
             pose = fallback_pose if fallback_pose is not None else np.zeros(POSE_DIM)
         return pose, xbar
+
+    def _mode_mean(self, k: int, xs: np.ndarray, W: np.ndarray, logc: np.ndarray,
+                   xbar: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """Step 4's guard (``config.estimate_guard="mode"``): ``xbar`` when Eq. 1 on the frame
+        ``f`` is at least as high there as at model k's best particle (by ``logc``, the
+        particles' log weights: a constant per model does not move the argmax), otherwise the
+        ``W``-weighted mean of the particles within ``guard_radius`` diffusion units of that
+        particle (itself included)."""
+        best = xs[int(np.argmax(logc))]
+        pts = torch.as_tensor(np.stack([xbar, best]), dtype=self.dtype, device=self.device)
+        at_mean, at_best = self.models[k].obs.log_c(pts, f, *self.config.eq1_weights)
+        if not at_best > at_mean:  # also when Eq. 1 is not finite at the best particle
+            return xbar
+        near = np.linalg.norm(xs - best, axis=1) <= self.config.guard_radius * self.sigma[k]
+        w = np.where(near, W, 0.0)
+        return w @ xs / w.sum() if w.sum() > 0 else best
 
     def action(self, k: int, xbar: np.ndarray) -> str:
         """The action of model k at latent xbar: the label of the training sample nearest to

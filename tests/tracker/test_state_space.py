@@ -134,6 +134,69 @@ def test_estimate_is_pose_of_weighted_mean_latent():
     np.testing.assert_allclose(xbar, m.X_np[[11, 12]].mean(0))
 
 
+def _split_cloud(ssm: BankStateSpace, f_row: int):
+    """Model 1's particles in two clusters on opposite sides of its circle (samples 10-12 and
+    40-42), and the frame's feature that of sample ``f_row``."""
+    m = ssm.models[1]
+    rows = [10, 11, 12, 40, 41, 42]
+    x = torch.as_tensor(m.X_np[rows])
+    mid = np.ones(len(rows), np.int64)
+    f = m.pred.feature_mean(torch.as_tensor(m.X_np[[f_row]]))[0].numpy()
+    return m, rows, x, mid, f
+
+
+def test_guard_takes_the_mode_of_a_split_cloud():
+    """Eq. 1 is higher at the best particle (sample 11, the frame's own, by the weights) than
+    at the weighted mean, which falls near the circle's centre, off the latents: the guarded estimate is the
+    mean of the cluster about the best particle (within the radius), the paper's the mean of
+    all six."""
+    ssm = _ssm(dtype="float64")
+    m, rows, x, mid, f = _split_cloud(ssm, 11)
+    # nearly even weights, as a model's particles carry them when their prior dominates
+    logc = np.array([0.0, 0.01, 0.0, 0.0, 0.0, 0.0])
+    W, _ = normalize_log_weights(logc)
+    plain = W @ m.X_np[rows]
+    assert np.linalg.norm(plain) < 0.5  # the paper's mean: off the circle
+    pose, xbar = ssm.estimate(1, x, mid, logc, f=f)
+    near = W[:3] / W[:3].sum()
+    np.testing.assert_allclose(xbar, near @ m.X_np[rows[:3]], atol=1e-12)
+    np.testing.assert_allclose(pose, m.pred.pose_mean(xbar[None])[0].numpy())
+    _, xbar_none = BankStateSpace(fake_bank(), TrackerConfig(dtype="float64",
+                                                             estimate_guard="none"),
+                                  portals=True).estimate(1, x, mid, logc, f=f)
+    np.testing.assert_allclose(xbar_none, plain, atol=1e-12)
+    # radius 0: the best particle itself; without the frame's feature: the paper's mean
+    _, xbar0 = _ssm(dtype="float64", guard_radius=0.0).estimate(1, x, mid, logc, f=f)
+    np.testing.assert_allclose(xbar0, m.X_np[11], atol=1e-12)
+    _, xbar_nof = ssm.estimate(1, x, mid, logc)
+    np.testing.assert_allclose(xbar_nof, plain, atol=1e-12)
+
+
+def test_guard_keeps_a_mean_that_explains_the_frame_better():
+    """Two neighbouring particles either side of the frame's own sample: their mean (inside
+    the circle by 1 - cos(step), next to sample 11) explains the frame better than either, so
+    the guard leaves the paper's mean."""
+    ssm = _ssm(dtype="float64")
+    m = ssm.models[1]
+    x = torch.as_tensor(m.X_np[[10, 12]])
+    mid = np.ones(2, np.int64)
+    f = m.pred.feature_mean(torch.as_tensor(m.X_np[[11]]))[0].numpy()
+    logc = ssm.log_weight(x, mid, f)
+    _, xbar = ssm.estimate(1, x, mid, logc, f=f)
+    W, _ = normalize_log_weights(logc)
+    np.testing.assert_allclose(xbar, W @ m.X_np[[10, 12]], atol=1e-12)
+    at = m.obs.log_c(torch.as_tensor(np.vstack([xbar, m.X_np[[10, 12]]])), f,
+                     *ssm.config.eq1_weights)
+    assert at[0] > at[1:].max()
+
+
+def test_guard_radius_must_be_finite_and_non_negative():
+    with pytest.raises(ValueError, match="guard_radius"):
+        TrackerConfig(guard_radius=-1.0)
+    with pytest.raises(ValueError, match="estimate_guard"):
+        TrackerConfig(estimate_guard="mean")
+
+
 def test_action_of_independent_model_is_its_name():
     ssm = _ssm()
     assert [ssm.action(k, np.zeros(2)) for k in range(ssm.M)] == ["walk", "jog"]
