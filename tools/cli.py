@@ -567,6 +567,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training protocol: the paper's, leave-one-subject-out, or both")
     p.add_argument("--jobs", type=positive_int, default=2,
                    help="worker processes (the time budget assumes 2 cores)")
+    p.add_argument("--seeds", type=positive_int, default=None, metavar="N",
+                   help="track every sequence with N seeds of the filter (the run's seed and "
+                        "the next ones): the tables pool them and show each row's spread "
+                        "(default: the file's track_seeds, 1)")
     _scheduler_arg(p, "--jobs")
 
     p = _command(sub, "demo", "the whole pipeline on the built-in procedural studio")

@@ -293,7 +293,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     run_experiment(data=args.data, out=args.out, quick=args.quick, sets=args.sets,
                    protocol=args.protocol, jobs=args.jobs, scheduler=args.scheduler,
-                   spec_file=args.spec)
+                   spec_file=args.spec, track_seeds=args.seeds)
     return 0
 
 

@@ -96,7 +96,9 @@ def test_experiment_scheduler_option_reaches_the_run(monkeypatch, tmp_path):
                  "tcp://head:8786"]) == 0
     assert seen["scheduler"] == "tcp://head:8786" and seen["jobs"] == 2
     assert main(["experiment", "--quick", "--out", str(tmp_path)]) == 0
-    assert seen["scheduler"] is None
+    assert seen["scheduler"] is None and seen["track_seeds"] is None
+    assert main(["experiment", "--quick", "--out", str(tmp_path), "--seeds", "3"]) == 0
+    assert seen["track_seeds"] == 3
 
 
 def test_run_experiment_hands_the_scheduler_to_its_workers(shared_data, tmp_path, monkeypatch):
@@ -115,3 +117,28 @@ def test_run_experiment_hands_the_scheduler_to_its_workers(shared_data, tmp_path
                                       progress=False, protocol="paper", jobs=2,
                                       scheduler="tcp://head:8786")
     assert made == [(2, "tcp://head:8786")]
+
+
+@pytest.mark.slow
+def test_several_seeds_pool_and_keep_the_first_seeds_tracks(shared_data, tmp_path):
+    """--seeds 2: every track is run with the run's seed and the next; the seed-0 tracks are
+    those of a one-seed run (their rows' first spread value is its RMS), the tables pool the
+    two, and the second seed's track files sit beside the first's."""
+    spec = _tiny_spec(tmp_path)
+    kw = {"quick": True, "sets": [2], "progress": False, "protocol": "paper", "jobs": 1,
+          "spec_file": spec.path}
+    one = experiment_run.run_experiment(shared_data, tmp_path / "one", **kw)
+    shutil.copytree(tmp_path / "one" / "captures", tmp_path / "two" / "captures")
+    two = experiment_run.run_experiment(shared_data, tmp_path / "two", track_seeds=2, **kw)
+    assert one["seed_spread"] == {} and two["meta"]["settings"]["track_seeds"] == 2
+    spread = two["seed_spread"]["volume"]
+    for row, cells in one["tables"]["volume"].items():
+        for m in ("M1", "M2", "M3", "M4", "M5"):
+            first, second = spread[row][m]
+            assert first == pytest.approx(cells[m], rel=1e-9)
+            assert two["tables"]["volume"][row][m] == pytest.approx(
+                ((first ** 2 + second ** 2) / 2) ** 0.5, rel=1e-9)
+    assert any(a != b for cells in spread.values() for a, b in cells.values())
+    m5 = sorted(p.name for p in (tmp_path / "two" / "tracks").rglob("M5*.npz"))
+    assert "M5.npz" in m5 and "M5_seed1.npz" in m5
+    assert "Seed spread, volume" in (tmp_path / "two" / "tables.md").read_text()

@@ -118,3 +118,54 @@ def test_markdown_shows_the_pooled_rows(tmp_path):
     with pytest.raises(ValueError, match="no 'tables'"):
         (tmp_path / "other.json").write_text("[1]")
         load_results(tmp_path / "other.json")
+
+
+def _seeded(records: list[Record], factors: tuple[float, ...]) -> list[Record]:
+    """Each method's record as pooled over seeds whose errors are the record's times each
+    factor (the nearest pose as it is: it has no seed)."""
+    out = []
+    for r in records:
+        if r.method not in METHODS:
+            out.append(r)
+            continue
+        seeds = [Record(**{**vars(r), "per_frame_mm": r.per_frame_mm * f,
+                           "rms_mm": r.rms_mm * f}) for f in factors]
+        out.append(Record.pooled(seeds))
+    return out
+
+
+def test_pooled_seeds_are_the_rms_over_every_seeds_frames():
+    a = Record(2, "T2_wj", "T2", "M5", "volume", np.array([3.0, np.nan, 1.0]), 2.236, 2, 1.0,
+               0.5, {"walk": 3.0, "jog": 1.0}, "t.npz", "paper", "", 1)
+    b = Record(**{**vars(a), "per_frame_mm": np.array([4.0, np.nan, 7.0]), "rms_mm": 5.7,
+                  "selection_accuracy": 0.5, "selection_accuracy_away": None,
+                  "per_action_rms_mm": {"walk": 4.0, "jog": 7.0}})
+    p = Record.pooled([a, b])
+    np.testing.assert_allclose(p.per_frame_mm, [np.sqrt(12.5), np.nan, 5.0])
+    assert p.rms_mm == pytest.approx(np.sqrt((9 + 1 + 16 + 49) / 4))
+    assert p.frames == 2 and p.no_model == 1 and p.track == "t.npz"
+    assert p.selection_accuracy == pytest.approx(0.75) and p.selection_accuracy_away is None
+    assert p.per_action_rms_mm == pytest.approx({"walk": np.sqrt(12.5), "jog": 5.0})
+    assert len(p.seed_per_frame_mm) == 2
+    assert Record.pooled([a]) is a
+    with pytest.raises(ValueError, match="one sequence"):
+        Record.pooled([a, Record(**{**vars(b), "method": "M4"})])
+
+
+def test_seed_spread_per_row_and_its_table():
+    factors = (1.0, 2.0, 0.5)
+    r = _results(_seeded(_records(), factors))
+    spread = r["seed_spread"]["volume"]
+    t2 = np.sqrt(np.mean(np.square(ERRORS["T2_wj"])))
+    for m in METHODS:
+        assert spread["Set2 T2"][m] == pytest.approx([SCALE[m] * t2 * f for f in factors])
+        # the table pools the seeds: its RMS is the root mean square of the seeds' RMS
+        assert r["tables"]["volume"]["Set2 T2"][m] == pytest.approx(
+            np.sqrt(np.mean(np.square(spread["Set2 T2"][m]))))
+    md = format_markdown(to_jsonable(r))
+    assert "### Seed spread, volume: RMS (mm) over 3 seeds" in md
+    m5 = spread["Set2 T2"]["M5"]
+    assert f"**{np.mean(m5):.1f} [{min(m5):.1f} - {max(m5):.1f}]** |" in md
+    # one seed: no spread table
+    assert _results()["seed_spread"] == {}
+    assert "Seed spread" not in format_markdown(to_jsonable(_results()))

@@ -124,6 +124,13 @@ def test_the_shipped_file_loads():
     assert spec.quick_settings.particles < spec.settings.particles
 
 
+def test_track_seeds_default_to_one_and_are_read():
+    assert parse_spec(SMALL, "small.toml").settings.track_seeds == 1
+    spec = parse_spec(SMALL.replace("particles = 4", "particles = 4\ntrack_seeds = 3"),
+                      "small.toml")
+    assert spec.quick_settings.track_seeds == 3 and spec.settings.track_seeds == 1
+
+
 def test_small_file_reads_as_written():
     spec = parse_spec(SMALL, "small.toml")
     assert spec.settings.size == (64, 48) and spec.settings.iters is None
@@ -180,6 +187,7 @@ BAD = [
     ("seed = 3", 'seed = 3\nfeatures = ["colour"]', "settings.features[0]"),
     ("particles = 10\n", "", "settings.particles"),
     ("particles = 4", "particles = 0", "quick.settings.particles"),
+    ("particles = 4", "particles = 4\ntrack_seeds = 0", "quick.settings.track_seeds"),
     ('walk = "walks"\njog = [{ source = "c.bvh", action = "jog" }, ',
      'walk = "runs"\njog = [{ source = "c.bvh", action = "jog" }, ', "sets.1.train.walk"),
     ('"Set1 T1" = [1, 2, 3, 4, 5]', '"Set1 T1" = [1, 2, 3]', "paper.volume.Set1 T1"),

@@ -95,6 +95,8 @@ class Record:
         action (all frames / away from transitions); for a budget figure, the action it names
         (``reference``'s ``named``); None where it does not apply
     no_model : frames left out because their action has no model in the record's banks
+    seed_per_frame_mm : a track of several seeds (``pooled``): each seed's per-frame errors;
+        empty for one seed or a budget figure
     """
 
     set: int
@@ -112,6 +114,7 @@ class Record:
     protocol: str = "paper"
     group: str = ""
     no_model: int = 0
+    seed_per_frame_mm: tuple[np.ndarray, ...] = field(default=(), repr=False)
 
     @classmethod
     def reference(cls, set_: int, sequence: str, t: str, method: str,
@@ -136,6 +139,38 @@ class Record:
                    selection_accuracy(named, labels, finite, SELECTION_MARGIN))
         return cls(set_, sequence, t, method, feature, per_frame_mm, _rms(per_frame_mm), ok,
                    *sel, protocol=protocol, group=group, no_model=len(per_frame_mm) - ok)
+
+    @classmethod
+    def pooled(cls, records: Sequence[Record]) -> Record:
+        """One record of the tracks of one sequence and method with several seeds: per frame
+        the root mean square over the seeds (so that the RMS over frames is the RMS over
+        every seed's frames), the selection accuracies averaged over the seeds, and each
+        seed's per-frame errors kept (``seed_per_frame_mm``). One record is returned as it is.
+        """
+        records = list(records)
+        if len(records) == 1:
+            return records[0]
+        first = records[0]
+        if len({(r.set, r.sequence, r.method, r.feature, r.protocol, r.group, len(r.per_frame_mm))
+                for r in records}) != 1:
+            raise ValueError(f"{first.sequence}: only tracks of one sequence, method and bank "
+                             "pool over seeds")
+        seeds = tuple(np.asarray(r.per_frame_mm, dtype=float) for r in records)
+        per_frame = np.sqrt(np.mean(np.square(np.stack(seeds)), axis=0))
+        acc = {}
+        for key in ("selection_accuracy", "selection_accuracy_away"):
+            vals = [getattr(r, key) for r in records]
+            acc[key] = None if any(v is None for v in vals) else float(np.mean(vals))
+        per_action = None
+        if all(r.per_action_rms_mm for r in records):
+            actions = [a for a in first.per_action_rms_mm
+                       if all(a in r.per_action_rms_mm for r in records)]
+            per_action = {a: float(np.sqrt(np.mean([r.per_action_rms_mm[a] ** 2
+                                                    for r in records]))) for a in actions}
+        return cls(first.set, first.sequence, first.t, first.method, first.feature, per_frame,
+                   _rms(per_frame), first.frames, acc["selection_accuracy"],
+                   acc["selection_accuracy_away"], per_action, first.track, first.protocol,
+                   first.group, first.no_model, seeds)
 
     @classmethod
     def from_evaluation(cls, set_: int, sequence: str, t: str, method: str, feature: str,

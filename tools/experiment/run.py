@@ -24,7 +24,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -140,6 +140,11 @@ class _Run:
         group = (training.name,) if training.name else ()
         return self.out.joinpath("tracks", f"set{n}", *group, feature, sequence, f"{name}.npz")
 
+    def track_seeds(self) -> range:
+        """The filter's seeds of every track (``Settings.track_seeds`` of them from the run's
+        seed): the tables pool them (``Record.pooled``)."""
+        return range(self.settings.seed, self.settings.seed + self.settings.track_seeds)
+
     def features(self, protocol: str) -> tuple[str, ...]:
         """The feature types a protocol's banks are trained with."""
         if protocol == "loso" and self.loso is not None:
@@ -182,14 +187,16 @@ def _train(ctx: _Ctx, captures: dict[str, list[Path]], out: Path, kind: str,
 
 
 def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
-           oracle: bool = False, rrd: Path | None = None, compare: tuple[Path, ...] = ()
-           ) -> tuple[dict, list[str], float]:
+           oracle: bool = False, rrd: Path | None = None, compare: tuple[Path, ...] = (),
+           seed: int | None = None) -> tuple[dict, list[str], float]:
     """Track into ``out`` and evaluate it: ``tools.pipeline.evaluate``'s report (with the
-    track's path), the track's selected actions and the seconds."""
+    track's path), the track's selected actions and the seconds. ``seed``: the filter's
+    (None: the run's seed)."""
     with torch_threads(TORCH_THREADS):
         t0 = time.perf_counter()
         result = track(capture, bank, method=method, particles=ctx.settings.particles,
-                       seed=ctx.settings.seed, recon=ctx.recon, out=out, rrd=rrd,
+                       seed=ctx.settings.seed if seed is None else seed, recon=ctx.recon,
+                       out=out, rrd=rrd,
                        progress=ctx.progress, compare=compare, oracle=oracle)
         report = evaluate(out) | {"track": str(out)}
         return report, list(result.selected_action), time.perf_counter() - t0
@@ -328,10 +335,13 @@ def _submit_tracks(run: _Run, s: ExperimentSet, groups: list[_Group],
             for m in (*METHODS, ORACLE):
                 method = "M5" if m == ORACLE else m
                 kind = METHOD_BANK_KIND[method]
-                tracks[(g, q, m)] = run.workers.submit(
-                    _track, run.ctx, capture, run.bank_dir(n, g.training, g.feature, kind),
-                    method, run.track_path(n, g.training, g.feature, q.name, m), m == ORACLE,
-                    after=[bank_jobs[(g, kind)], prepared[capture]])
+                for seed in run.track_seeds():
+                    name = m if seed == run.settings.seed else f"{m}_seed{seed}"
+                    tracks[(g, q, m, seed)] = run.workers.submit(
+                        _track, run.ctx, capture, run.bank_dir(n, g.training, g.feature, kind),
+                        method, run.track_path(n, g.training, g.feature, q.name, name),
+                        m == ORACLE, None, (), seed,
+                        after=[bank_jobs[(g, kind)], prepared[capture]])
     for g in groups:
         for q in g.sequences:
             capture = test_caps[q.name]
@@ -351,13 +361,16 @@ def _track_groups(run: _Run, s: ExperimentSet, info: dict[str, SequenceInfo], tr
     t0 = time.perf_counter()
     tracked = run.workers.gather(list(track_jobs.values()))
     run.timing["track"] += time.perf_counter() - t0
-    records, done = [], {}
-    for (g, q, m), (report, selected, seconds) in zip(where, tracked):
+    by_track: dict[tuple, list[Record]] = {}
+    for (g, q, m, _), (report, selected, seconds) in zip(where, tracked):
         run.work["track"] += seconds
         labels = info[q.name].labels
-        r = Record.from_evaluation(n, q.name, q.t, m, g.feature, report, g.protocol,
-                                   g.training.name, scored_frames(labels, g.training.clips),
-                                   selected, labels)
+        by_track.setdefault((g, q, m), []).append(Record.from_evaluation(
+            n, q.name, q.t, m, g.feature, report, g.protocol, g.training.name,
+            scored_frames(labels, g.training.clips), selected, labels))
+    records, done = [], {}
+    for (g, q, m), seeds in by_track.items():  # the seeds of a track, in submission order
+        r = Record.pooled(seeds)
         records.append(r)
         done.setdefault((g, q.name), {})[m] = r
     floor_at = list(floor_jobs)
@@ -455,7 +468,8 @@ def protocols_of(name: str) -> tuple[str, ...]:
 
 def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | None = None,
                    progress: bool = True, protocol: str = "both", jobs: int = 1,
-                   scheduler: str | None = None, spec_file: Path | None = None) -> dict:
+                   scheduler: str | None = None, spec_file: Path | None = None,
+                   track_seeds: int | None = None) -> dict:
     """Run the experiment (``sets.toml``, or ``spec_file``) and write tables.md, tables.json,
     figure14.*, budget.png.
 
@@ -476,6 +490,10 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     spec_file : an experiment file of ``sets.toml``'s form (``sets.load_spec``) whose sets,
         settings and targets are run instead: sets of one's own, e.g. tuning sets of
         training-only clips (None: the built-in ``sets.toml``)
+    track_seeds : the filter's seeds per track (None: the file's ``track_seeds``, 1 unless
+        it says): every method's and the oracle's track of every sequence is run with seeds
+        ``seed`` .. ``seed + track_seeds - 1``; the tables pool them (``Record.pooled``) and
+        ``seed_spread`` holds each row's RMS per seed
 
     Returns
     -------
@@ -504,6 +522,10 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     if missing:
         raise FileNotFoundError(f"{data}: missing data file(s): {', '.join(map(str, missing))}")
     settings = spec.settings_for(quick)
+    if track_seeds is not None:
+        if track_seeds < 1:
+            raise UserError(f"track_seeds must be >= 1, got {track_seeds}")
+        settings = replace(settings, track_seeds=track_seeds)
     workers = Workers(jobs, scheduler)
     ctx = _Ctx(settings, ReconSettings(), spec.studio, progress and not workers.parallel)
     run = _Run(spec, ctx, MotionSource(data, spec), out, protocols, loso, workers)

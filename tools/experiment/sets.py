@@ -145,6 +145,7 @@ class Settings:
     features: tuple[str, ...] = FEATURE_TYPES
     transition_frames: int = 15
     seed: int = 0
+    track_seeds: int = 1  # every sequence is tracked with seeds seed .. seed + track_seeds - 1
 
 
 @dataclass(frozen=True)
@@ -367,7 +368,7 @@ class _Reader:
         return tuple(self.string(v, f"{key}[{i}]") for i, v in enumerate(self.array(obj, key)))
 
 
-_SETTINGS = ("size", "particles", "iters", "features", "transition_frames", "seed")
+_SETTINGS = ("size", "particles", "iters", "features", "transition_frames", "seed", "track_seeds")
 _QUICK = ("train_clips", "train_frames", "t1_frames", "t2_sequences", "t2_clips", "t2_frames",
           "suffix")
 _QUICK_EXTRA = ("settings", "sets", "set")
@@ -398,7 +399,9 @@ def _settings(r: _Reader, t: dict, key: str) -> Settings:
         iters=r.integer(t["iters"], f"{key}.iters", 1) if "iters" in t else None,
         features=features,
         transition_frames=r.integer(t["transition_frames"], f"{key}.transition_frames", 1),
-        seed=r.integer(t["seed"], f"{key}.seed"))
+        seed=r.integer(t["seed"], f"{key}.seed"),
+        track_seeds=(r.integer(t["track_seeds"], f"{key}.track_seeds", 1) if "track_seeds" in t
+                     else 1))
 
 
 def _window(r: _Reader, obj: Any, key: str) -> tuple[int, int]:
