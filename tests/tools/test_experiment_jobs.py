@@ -44,6 +44,7 @@ def _tiny_spec(tmp_path):
         assert n == 1, key
     text, n = re.subn(r"(?ms)^\[quick\.settings\].*?(?=^\[)",
                       '[quick.settings]\nsize = [64, 48]\nparticles = 30\niters = 5\n'
+                      'track_seeds = 1\n'
                       'features = ["volume"]\n\n', text, count=1)
     assert n == 1
     path = tmp_path / "sets.toml"
