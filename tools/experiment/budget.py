@@ -27,6 +27,7 @@ from hulltrack.tools.experiment.records import (
     NEAREST_POSE,
     ORACLE,
     Record,
+    finite_rms,
 )
 from hulltrack.tools.experiment.sets import Targets
 
@@ -48,10 +49,8 @@ def combine(records: Iterable[Record]) -> dict:
     The accuracies are weighted by frames, over the records that have one.
     """
     records = list(records)
-    finite = [r.per_frame_mm[np.isfinite(r.per_frame_mm)] for r in records]
-    frames = sum(len(f) for f in finite)
-    sq = sum(float(np.sum(np.square(f))) for f in finite)
-    out = {"rms_mm": float(np.sqrt(sq / frames)) if frames else float("nan"), "frames": frames,
+    frames = sum(int(np.isfinite(r.per_frame_mm).sum()) for r in records)
+    out = {"rms_mm": finite_rms(*(r.per_frame_mm for r in records)), "frames": frames,
            "no_model": sum(r.no_model for r in records)}
     for key in ("selection_accuracy", "selection_accuracy_away"):
         vals = [(getattr(r, key), r.frames) for r in records]

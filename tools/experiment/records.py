@@ -20,9 +20,20 @@ import numpy as np
 
 from hulltrack.tracker.metrics import transition_mask
 
-__all__ = ["BUDGET", "FEATURE_OPTIMUM", "FIGURE_NAMES", "MODEL_FLOOR", "NAMING", "NEAREST_POSE",
-           "ORACLE", "SELECTION_MARGIN", "Record",
-           "SequenceInfo", "selection_accuracy"]
+__all__ = [
+    "BUDGET",
+    "FEATURE_OPTIMUM",
+    "FIGURE_NAMES",
+    "MODEL_FLOOR",
+    "NAMING",
+    "NEAREST_POSE",
+    "ORACLE",
+    "SELECTION_MARGIN",
+    "Record",
+    "SequenceInfo",
+    "finite_rms",
+    "selection_accuracy",
+]
 
 NEAREST_POSE = "nearest_pose"
 """The ``method`` of the nearest-training-pose reference (``floors.nearest_pose_mm``)."""
@@ -79,8 +90,11 @@ def selection_accuracy(selected: Sequence[str], labels: Sequence[str], scored: n
     return float(np.mean(sel[keep] == lab[keep])) if keep.any() else None
 
 
-def _rms(per_frame_mm: np.ndarray) -> float:
-    ok = per_frame_mm[np.isfinite(per_frame_mm)]
+def finite_rms(*per_frame_mm: np.ndarray) -> float:
+    """The RMS over the finite values (the frames with a model) of one or more per-frame
+    error arrays (mm); NaN when there is none."""
+    ok = np.concatenate([np.asarray(e, dtype=float).ravel() for e in per_frame_mm] or [[]])
+    ok = ok[np.isfinite(ok)]
     return float(np.sqrt(np.mean(np.square(ok)))) if len(ok) else float("nan")
 
 
@@ -137,7 +151,7 @@ class Record:
                                  f"labels for {len(per_frame_mm)} frames")
             sel = (selection_accuracy(named, labels, finite),
                    selection_accuracy(named, labels, finite, SELECTION_MARGIN))
-        return cls(set_, sequence, t, method, feature, per_frame_mm, _rms(per_frame_mm), ok,
+        return cls(set_, sequence, t, method, feature, per_frame_mm, finite_rms(per_frame_mm), ok,
                    *sel, protocol=protocol, group=group, no_model=len(per_frame_mm) - ok)
 
     @classmethod
@@ -168,7 +182,7 @@ class Record:
             per_action = {a: float(np.sqrt(np.mean([r.per_action_rms_mm[a] ** 2
                                                     for r in records]))) for a in actions}
         return cls(first.set, first.sequence, first.t, first.method, first.feature, per_frame,
-                   _rms(per_frame), first.frames, acc["selection_accuracy"],
+                   finite_rms(per_frame), first.frames, acc["selection_accuracy"],
                    acc["selection_accuracy_away"], per_action, first.track, first.protocol,
                    first.group, first.no_model, seeds)
 
@@ -195,7 +209,7 @@ class Record:
             raise ValueError(f"{sequence}: a record with frames without model needs the "
                              "track's selected actions and the labels")
         per_frame = np.where(scored, per_frame, np.nan)
-        return cls(set_, sequence, t, method, feature, per_frame, _rms(per_frame),
+        return cls(set_, sequence, t, method, feature, per_frame, finite_rms(per_frame),
                    int(scored.sum()), selection_accuracy(selected, labels, scored),
                    selection_accuracy(selected, labels, scored, SELECTION_MARGIN),
                    report.get("per_action_rms_mm"), report.get("track"), protocol, group,

@@ -37,6 +37,7 @@ from hulltrack.tools.experiment.records import (
     SELECTION_MARGIN,
     Record,
     SequenceInfo,
+    finite_rms,
 )
 from hulltrack.tools.experiment.sets import T_KINDS, ExperimentSet, Settings, Targets, load_spec
 from hulltrack.tools.io.atomic import write_text
@@ -101,11 +102,7 @@ def _seed_rms(records: list[Record]) -> list[float]:
     per_seed = [r.seed_per_frame_mm or (r.per_frame_mm,) for r in records]
     if len({len(p) for p in per_seed}) != 1:
         raise ValueError("the records of one row were tracked with different numbers of seeds")
-    out = []
-    for i in range(len(per_seed[0])):
-        e = np.concatenate([p[i][np.isfinite(p[i])] for p in per_seed])
-        out.append(float(np.sqrt(np.mean(np.square(e)))) if len(e) else float("nan"))
-    return out
+    return [finite_rms(*(p[i] for p in per_seed)) for i in range(len(per_seed[0]))]
 
 
 def learning_table(learning: list[dict]) -> list[dict]:
