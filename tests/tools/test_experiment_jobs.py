@@ -131,8 +131,9 @@ def test_several_seeds_pool_and_keep_the_first_seeds_tracks(shared_data, tmp_pat
     one = experiment_run.run_experiment(shared_data, tmp_path / "one", **kw)
     shutil.copytree(tmp_path / "one" / "captures", tmp_path / "two" / "captures")
     two = experiment_run.run_experiment(shared_data, tmp_path / "two", track_seeds=2, **kw)
-    assert one["seed_spread"] == {} and two["meta"]["settings"]["track_seeds"] == 2
-    spread = two["seed_spread"]["volume"]
+    assert two["meta"]["settings"]["track_seeds"] == 2
+    assert not any("seed_rms" in c for c in one["budget"]["paper"]["volume"].values())
+    spread = {row: c["seed_rms"] for row, c in two["budget"]["paper"]["volume"].items()}
     for row, cells in one["tables"]["volume"].items():
         for m in ("M1", "M2", "M3", "M4", "M5"):
             first, second = spread[row][m]

@@ -155,7 +155,7 @@ def test_pooled_seeds_are_the_rms_over_every_seeds_frames():
 def test_seed_spread_per_row_and_its_table():
     factors = (1.0, 2.0, 0.5)
     r = _results(_seeded(_records(), factors))
-    spread = r["seed_spread"]["volume"]
+    spread = {row: cells["seed_rms"] for row, cells in r["budget"]["paper"]["volume"].items()}
     t2 = np.sqrt(np.mean(np.square(ERRORS["T2_wj"])))
     for m in METHODS:
         assert spread["Set2 T2"][m] == pytest.approx([SCALE[m] * t2 * f for f in factors])
@@ -163,9 +163,14 @@ def test_seed_spread_per_row_and_its_table():
         assert r["tables"]["volume"]["Set2 T2"][m] == pytest.approx(
             np.sqrt(np.mean(np.square(spread["Set2 T2"][m]))))
     md = format_markdown(to_jsonable(r))
-    assert "### Seed spread, volume: RMS (mm) over 3 seeds" in md
+    assert "### Seed spread, volume, paper protocol: RMS (mm) over 3 seeds" in md
     m5 = spread["Set2 T2"]["M5"]
     assert f"**{np.mean(m5):.1f} [{min(m5):.1f} - {max(m5):.1f}]** |" in md
+    # the leave-one-subject-out rows get their own spread and table
+    loso = _results(_seeded(_records() + _records("loso"), factors))["budget"]["loso"]["volume"]
+    assert loso["Set2 T2"]["seed_rms"]["M5"] == pytest.approx(m5)
+    assert "### Seed spread, volume, loso protocol" in format_markdown(to_jsonable(
+        _results(_seeded(_records() + _records("loso"), factors))))
     # one seed: no spread table
-    assert _results()["seed_spread"] == {}
+    assert not any("seed_rms" in cells for cells in _results()["budget"]["paper"]["volume"].values())
     assert "Seed spread" not in format_markdown(to_jsonable(_results()))

@@ -294,6 +294,6 @@ def test_the_tuning_sets_read_no_file_of_a_test_sequence():
     sets = tuning.sets_for(False)
     used = ({c.source for s in sets.values() for q in s.sequences for c in q.clips}
             | {c.source for s in sets.values() for cs in s.train.values() for c in cs})
-    assert sorted(sets) == [8, 9, 10, 11, 12, 13] and tuning.quick.sets == (8, 9, 10)
+    assert sorted(sets) == [8, 9, 10, 11, 12, 13, 14] and tuning.quick.sets == (8, 9, 10)
     assert len(tests) > 10 and len(used) > 10
     assert not tests & used, sorted(tests & used)

@@ -32,7 +32,7 @@ from hulltrack.tools.experiment.records import (
 from hulltrack.tools.experiment.sets import Targets
 
 __all__ = ["COLUMNS", "budget_tables", "check_targets", "combine", "missed_target_notes",
-           "protocol_comparison", "row_name"]
+           "protocol_comparison", "row_name", "seed_rms"]
 
 COLUMNS = BUDGET + METHODS
 """The budget table's columns, in order."""
@@ -60,6 +60,15 @@ def combine(records: Iterable[Record]) -> dict:
     return out
 
 
+def seed_rms(records: list[Record]) -> list[float]:
+    """A row's RMS per seed of the filter, over the frames with a model of its sequences'
+    records (``Record.seed_per_frame_mm``; a record of one seed counts as its own)."""
+    per_seed = [r.seed_per_frame_mm or (r.per_frame_mm,) for r in records]
+    if len({len(p) for p in per_seed}) != 1:
+        raise ValueError("the records of one row were tracked with different numbers of seeds")
+    return [finite_rms(*(p[i] for p in per_seed)) for i in range(len(per_seed[0]))]
+
+
 def _by_sequence(records: list[Record], protocol: str, feature: str
                  ) -> dict[tuple[int, str], dict[str, Record]]:
     """(set, sequence) -> column -> record: the feature's records and the feature-free
@@ -76,9 +85,10 @@ def _by_sequence(records: list[Record], protocol: str, feature: str
 def budget_tables(records: list[Record]) -> dict:
     """``{protocol: {feature: {row: cells}}}``; cells: each column of ``COLUMNS`` that has
     records (RMS mm), ``frames`` and ``no_model`` (frames with / without a model, pooled over
-    the row's sequences), ``sequences``, and ``selection_away`` (column -> fraction of frames
+    the row's sequences), ``sequences``, ``selection_away`` (column -> fraction of frames
     away from transitions whose selected model, or for a budget figure the action it names,
-    is the true action)."""
+    is the true action), and, for a run with several seeds of the filter, ``seed_rms``
+    (column -> the row's RMS per seed, ``seed_rms``; the columns tracked by the filter)."""
     out: dict = {}
     for protocol in dict.fromkeys(r.protocol for r in records):
         features = dict.fromkeys(r.feature for r in records
@@ -102,6 +112,8 @@ def budget_tables(records: list[Record]) -> dict:
                         if c == "M5" or "frames" not in cells:
                             cells["frames"], cells["no_model"] = (pooled["frames"],
                                                                   pooled["no_model"])
+                        if any(r.seed_per_frame_mm for r in have):
+                            cells.setdefault("seed_rms", {})[c] = seed_rms(have)
                 table[row] = cells
             out[protocol][feature] = dict(sorted(table.items()))
     return out

@@ -4,8 +4,9 @@
 paper's Tables 1 and 2 (RMS over all frames with a model of a set's T1 / T2 sequences, per
 method and feature, the paper's protocol), model selection, per-sequence values, the
 nearest-training-pose reference, the error budget of every protocol and the two protocols
-side by side (``budget``), the learning times, the targets and the limits; with several seeds
-of the filter per track (``Settings.track_seeds``), each row's RMS per seed (``seed_spread``).
+side by side (``budget``; with several seeds of the filter per track,
+``Settings.track_seeds``, each budget row's RMS per seed, ``seed_rms``), the learning times,
+the targets and the limits.
 ``format_markdown`` renders that dict (``tables.md``), so the markdown can be rebuilt from
 the JSON alone.
 """
@@ -37,7 +38,6 @@ from hulltrack.tools.experiment.records import (
     SELECTION_MARGIN,
     Record,
     SequenceInfo,
-    finite_rms,
 )
 from hulltrack.tools.experiment.sets import T_KINDS, ExperimentSet, Settings, Targets, load_spec
 from hulltrack.tools.io.atomic import write_text
@@ -86,23 +86,11 @@ def _set_results(results: dict, s: ExperimentSet, infos: list[SequenceInfo],
                 "frames": cells[methods[0]]["frames"], "no_model": cells[methods[0]]["no_model"]}
             sel[row_name(n, t)] = {m: [c["selection_accuracy"], c["selection_accuracy_away"]]
                                    for m, c in cells.items()}
-            spread = {m: _seed_rms([ms[m] for ms in seqs]) for m in methods}
-            if any(len(v) > 1 for v in spread.values()):
-                results["seed_spread"].setdefault(feature, {})[row_name(n, t)] = spread
         results["per_sequence"].setdefault(feature, {})[str(n)] = {
             q: {m: {"rms_mm": r.rms_mm, "frames": r.frames, "no_model": r.no_model,
                     "selection_accuracy": r.selection_accuracy,
                     "per_action_rms_mm": r.per_action_rms_mm} for m, r in ms.items()}
             for q, ms in by_seq.items()}
-
-
-def _seed_rms(records: list[Record]) -> list[float]:
-    """A row's RMS per seed of the filter, over the frames with a model of its sequences'
-    records (``Record.seed_per_frame_mm``; a record of one seed counts as its own)."""
-    per_seed = [r.seed_per_frame_mm or (r.per_frame_mm,) for r in records]
-    if len({len(p) for p in per_seed}) != 1:
-        raise ValueError("the records of one row were tracked with different numbers of seeds")
-    return [finite_rms(*(p[i] for p in per_seed)) for i in range(len(per_seed[0]))]
 
 
 def learning_table(learning: list[dict]) -> list[dict]:
@@ -143,8 +131,7 @@ def build_results(meta: dict, sets: list[ExperimentSet], infos: list[SequenceInf
     results: dict = {"meta": meta, "sets": {}, "tables": {}, "selection": {},
                      "per_sequence": {}, "targets": [], "reference": {},
                      "reference_per_sequence": {}, "limits": [], "paper": paper,
-                     "protocol": protocol, "no_model_rule": NO_MODEL_RULE,
-                     "seed_spread": {}}
+                     "protocol": protocol, "no_model_rule": NO_MODEL_RULE}
     for s in sets:
         _set_results(results, s, [i for i in infos if i.set == s.number],
                      [r for r in records if r.set == s.number and r.protocol == protocol])
@@ -252,28 +239,34 @@ def _error_tables(results: dict, paper: dict) -> list[str]:
 
 
 def _seed_tables(results: dict) -> list[str]:
-    """Each row's RMS per seed of the filter (when the run tracked with several)."""
+    """Each budget row's RMS per seed of the filter, per protocol (when the run tracked with
+    several seeds)."""
     lines = []
-    for feature, table in results.get("seed_spread", {}).items():
-        n = max((len(v) for cells in table.values() for v in cells.values()), default=0)
-        lines += [(f"### Seed spread, {feature}: RMS (mm) over {n} seeds of the filter, mean "
-                   "[lowest - highest]"), "",
-                  ("The tables above pool the seeds (the RMS over every seed's frames); the "
-                   "lowest mean of each row in bold. A difference between two methods smaller "
-                   "than their spread is not an ordering."), "",
-                  "| | " + " | ".join(METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
-        for row, cells in sorted(table.items()):
-            means = {m: float(np.mean(cells[m])) for m in METHODS if cells.get(m)}
-            best = min(means, key=means.get) if means else None
-            vals = []
-            for m in METHODS:
-                if m not in means:
-                    vals.append("-")
-                    continue
-                cell = f"{_fmt(means[m])} [{_fmt(min(cells[m]))} - {_fmt(max(cells[m]))}]"
-                vals.append(f"**{cell}**" if m == best else cell)
-            lines.append(f"| {row} | " + " | ".join(vals) + " |")
-        lines.append("")
+    for protocol, features in results.get("budget", {}).items():
+        for feature, table in features.items():
+            rows = {row: cells["seed_rms"] for row, cells in table.items()
+                    if len(next(iter(cells.get("seed_rms", {}).values()), [])) > 1}
+            if not rows:
+                continue
+            n = max(len(v) for cells in rows.values() for v in cells.values())
+            lines += [(f"### Seed spread, {feature}, {protocol} protocol: RMS (mm) over {n} "
+                       "seeds of the filter, mean [lowest - highest]"), "",
+                      ("The tables above pool the seeds (the RMS over every seed's frames); the "
+                       "lowest mean of each row in bold. A difference between two methods "
+                       "smaller than their spread is not an ordering."), "",
+                      "| | " + " | ".join(METHODS) + " |", "|---" * (len(METHODS) + 1) + "|"]
+            for row, cells in rows.items():
+                means = {m: float(np.mean(cells[m])) for m in METHODS if cells.get(m)}
+                best = min(means, key=means.get) if means else None
+                vals = []
+                for m in METHODS:
+                    if m not in means:
+                        vals.append("-")
+                        continue
+                    cell = f"{_fmt(means[m])} [{_fmt(min(cells[m]))} - {_fmt(max(cells[m]))}]"
+                    vals.append(f"**{cell}**" if m == best else cell)
+                lines.append(f"| {row} | " + " | ".join(vals) + " |")
+            lines.append("")
     return lines
 
 

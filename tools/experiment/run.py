@@ -493,7 +493,7 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
     track_seeds : the filter's seeds per track (None: the file's ``track_seeds``, 1 unless
         it says): every method's and the oracle's track of every sequence is run with seeds
         ``seed`` .. ``seed + track_seeds - 1``; the tables pool them (``Record.pooled``) and
-        ``seed_spread`` holds each row's RMS per seed
+        every budget row holds its RMS per seed (``budget.seed_rms``), for both protocols
 
     Returns
     -------
