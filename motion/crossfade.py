@@ -21,6 +21,9 @@ crossfading clips of one test subject, the way ``procedural_sequence`` joins its
   the action being entered**, as in ``procedural_sequence``, so that
   ``motion.procedural.transition_intervals(labels, transition_frames)`` recovers the windows
   between clips of different actions; ``transition_windows`` gives every window.
+  ``dominant_labels`` names each window frame by the clip of the larger weight instead (the
+  action whose pose the frame mostly is), for a reference that must hold a model of the
+  pose shown, such as the error budget's oracle-selection track.
 - **Skeleton.** The result uses the first clip's skeleton: the clips must come from one subject
   (clips of one subject read from different files carry the same bone offsets); the poses are
   canonical 51-D rotations, so bone lengths are exactly the first clip's.
@@ -31,6 +34,8 @@ blending a left stride with a right one.
 """
 
 from __future__ import annotations
+
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -47,6 +52,7 @@ from hulltrack.motion.skeleton import (
 
 __all__ = [
     "crossfade",
+    "dominant_labels",
     "mean_heading",
     "phase_offset",
     "smoothstep_weights",
@@ -74,6 +80,22 @@ def transition_windows(lengths: list[int], transition_frames: int = 15) -> list[
     tf = int(transition_frames)
     ends = np.cumsum([int(n) for n in lengths])[:-1]  # window k ends at n_0 + .. + n_k - k tf
     return [(int(e) - (k + 1) * tf, int(e) - k * tf) for k, e in enumerate(ends)]
+
+
+def dominant_labels(labels: Sequence[str], transition_frames: int = 15) -> list[str]:
+    """Frame labels of a crossfade (``crossfade``'s, whose windows carry the entered action)
+    with each window frame named by the clip of the larger weight: the previous action while
+    the entered clip's smoothstep weight is below 1/2, the entered one from there on.
+
+    A change of label at frame t is taken as the start of a ``transition_frames`` window, as
+    ``crossfade`` makes it; labels of any other origin should not be passed.
+    """
+    out = list(labels)
+    lab = np.asarray(out)
+    lead = int(np.sum(smoothstep_weights(transition_frames) < 0.5))
+    for t in np.flatnonzero(lab[1:] != lab[:-1]) + 1:  # one pass per transition
+        out[t:t + lead] = [out[t - 1]] * len(out[t:t + lead])
+    return out
 
 
 def _check(motions: list[Motion], tf: int) -> None:

@@ -593,13 +593,17 @@ def _load_compared(paths: Sequence[Path]) -> list[TrackResult]:
     return out
 
 
-def _oracle_models(cap: Capture, bank) -> np.ndarray:
-    """(T,) the model of each frame's true action (-1 where the bank has no such model)."""
+def _oracle_models(cap: Capture, bank, labels: Sequence[str] | None = None) -> np.ndarray:
+    """(T,) the model of each frame's true action (-1 where the bank has no such model), by
+    ``labels`` (None: the capture's)."""
     if bank.kind != "independent":
         raise UserError("the oracle-selection track needs an independent bank (one model per "
                          f"action), this one is {bank.kind!r}")
-    motion = cap.motion()
-    labels = cap.labels or (motion.labels if motion is not None else None)
+    if labels is None:
+        motion = cap.motion()
+        labels = cap.labels or (motion.labels if motion is not None else None)
+    elif len(labels) != cap.n_frames:
+        raise ValueError(f"{cap.root}: {len(labels)} oracle labels for {cap.n_frames} frames")
     if not labels:
         raise UserError(f"{cap.root}: the oracle-selection track needs per-frame action labels "
                          "(capture.json 'labels' or the mocap's)")
@@ -612,7 +616,8 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
           rrd: Path | None = None, progress: bool = True, compare: Sequence[Path] = (),
           keep_particles: bool | None = None, oracle: bool = False,
           height: float | None = None, heading: str = "fixed",
-          tracker: Mapping[str, Any] | None = None) -> TrackResult:
+          tracker: Mapping[str, Any] | None = None,
+          oracle_labels: Sequence[str] | None = None) -> TrackResult:
     """Track a capture with a bank (Sec. 4.1); returns the TrackResult.
 
     The features are computed with the bank's own reconstruction settings, so that the
@@ -622,8 +627,9 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     the same capture whose per-frame errors go into the recording too (the demo's Figure
     14). ``keep_particles``: keep every frame's particles in the result (default: when
     recording). ``oracle``: the error budget's oracle-selection track (issue 11 §1): the
-    particles are held in the model of each frame's true action (the capture's labels; a
-    frame whose action has no model in the bank is tracked as the method does).
+    particles are held in the model of each frame's true action (``oracle_labels``, None: the
+    capture's labels; a frame whose action has no model in the bank is tracked as the method
+    does).
     The track file also holds the motion in the world (``tools/world_motion.py``: root
     trajectory from the hulls, heading, the subject's skeleton, fps; ``height``: the
     subject's standing height in metres when the capture has no mocap, else the hull's).
@@ -638,7 +644,7 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
     config = tracker_config(particles, heading, tracker)
     try:
         return _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress,
-                      compare, keep_particles, oracle, height)
+                      compare, keep_particles, oracle, height, oracle_labels)
     except BaseException:
         if out is not None and Path(out).parent.parent.name == "derived":
             # the default track folder made for this run (default_track_path)
@@ -647,7 +653,7 @@ def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 50
 
 
 def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, compare,
-           keep_particles, oracle, height) -> TrackResult:
+           keep_particles, oracle, height, oracle_labels=None) -> TrackResult:
     """The body of ``track``."""
     cap = Capture.open(capture)
     with bank_lock(bank_dir, wait=True, shared=True):  # not while a train rewrites it
@@ -670,7 +676,7 @@ def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, c
     size = subject_size_warning(bank, scale, cap.root)
     if size:
         log.warning("%s", size)
-    hold = _oracle_models(cap, bank) if oracle else None
+    hold = _oracle_models(cap, bank, oracle_labels) if oracle else None
     bar = ProgressBar(f"track {method}", enabled=progress)
     keep = rrd is not None if keep_particles is None else keep_particles
     try:

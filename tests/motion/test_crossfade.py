@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from hulltrack.motion.crossfade import (
     crossfade,
+    dominant_labels,
     mean_heading,
     phase_offset,
     smoothstep_weights,
@@ -59,6 +60,25 @@ def test_length_labels_and_windows(clips):
     custom = crossfade(clips, TF, labels=["a", "b", "a"])
     assert sorted(set(custom.labels)) == ["a", "b"]
     assert custom.labels.count("b") == 60 - TF
+
+
+@given(tf=st.integers(1, 30))
+def test_dominant_labels_name_each_window_frame_by_the_larger_weight(tf):
+    lengths = [2 * tf + 5, 2 * tf + 3, tf + 4]
+    actions = ["walk", "jog", "walk"]
+    # crossfade's labels: every window frame carries the action entered
+    windows = transition_windows(lengths, tf)
+    labels = [actions[0]] * (sum(lengths) - 2 * tf)
+    for (a, _), entered in zip(windows, actions[1:]):
+        labels[a:] = [entered] * (len(labels) - a)
+    dom = dominant_labels(labels, tf)
+    w = smoothstep_weights(tf)
+    outside = np.ones(len(labels), dtype=bool)
+    for (a, b), prev, entered in zip(windows, actions, actions[1:]):
+        outside[a:b] = False
+        assert dom[a:b] == [entered if wi >= 0.5 else prev for wi in w]
+    assert [d for d, o in zip(dom, outside) if o] == [x for x, o in zip(labels, outside) if o]
+    assert dominant_labels(labels[:windows[0][0]], tf) == labels[:windows[0][0]]
 
 
 def test_continuous_joins(clips):

@@ -241,3 +241,19 @@ def test_workers_give_the_calls_results_in_order(jobs):
             w.map(divmod, [(1, 1), (1, 0)])
     with pytest.raises(ValueError, match="at least one job"):
         Workers(0)
+
+
+def test_the_oracle_holds_the_dominant_clips_action_in_a_crossfade_only():
+    from hulltrack.motion.crossfade import smoothstep_weights
+    from hulltrack.tools.experiment.records import SequenceInfo
+    from hulltrack.tools.experiment.run import oracle_labels
+
+    tf = 10
+    labels = ("walk",) * 20 + ("jog",) * 30
+    lead = int(np.sum(smoothstep_weights(tf) < 0.5))
+    cross = SequenceInfo(2, "T2_x", "T2", "crossfade", 50, "", ("walk", "jog"), ((20, 30),),
+                         tf, "c/x", labels)
+    held = oracle_labels(cross)
+    assert lead == 5 and held == ["walk"] * (20 + lead) + ["jog"] * (30 - lead)
+    real = SequenceInfo(4, "T2_r", "T2", "real", 50, "", ("13_30",), (), tf, "c/r", labels)
+    assert oracle_labels(real) == list(labels)

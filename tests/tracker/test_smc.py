@@ -86,6 +86,27 @@ def test_vanishing_predictions_respread():
     assert np.all(np.isfinite(r.poses)) and not np.isnan(r.score_share).any()
 
 
+def test_oracle_holds_the_particles_in_the_given_model(fake):
+    """The budget's oracle-selection track: every particle in the held model at every frame
+    that has one, even against the frame's evidence; a frame without (-1) is M5's own."""
+    bank, F, labels, _ = fake
+    names = [m.name for m in bank.models]
+    hold = np.array([names.index(a) for a in labels])
+    hold[50:60] = names.index("walk")  # against the evidence: jog frames held in walk
+    hold[100:] = -1
+    r = track(bank, F, "M5", TrackerConfig(n_particles=100), seed=3, oracle=hold,
+              keep_particles=True)
+    assert np.array_equal(r.selected[:100], hold[:100])
+    for t in range(100):
+        assert np.all(r.particle_model[t] == hold[t]), t
+    sel = np.array(r.selected_action)
+    assert np.all(sel[50:60] == "walk") and np.mean(sel[105:] == np.array(labels)[105:]) > 0.9
+    with pytest.raises(ValueError, match="oracle has"):
+        track(bank, F, "M5", TrackerConfig(n_particles=100), oracle=hold[:10])
+    with pytest.raises(ValueError, match="oracle model indices"):
+        track(bank, F, "M5", TrackerConfig(n_particles=100), oracle=np.full(len(F), 7))
+
+
 def test_single_model_methods_keep_one_model(fake):
     bank, F, _, _ = fake
     P = 150

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hulltrack.motion.crossfade import dominant_labels
 from hulltrack.motion.registry import BANK_KINDS, METHOD_BANK_KIND, METHODS
 from hulltrack.motion.skeleton import Motion
 from hulltrack.motion.threads import single_threaded, torch_threads
@@ -187,19 +188,34 @@ def _train(ctx: _Ctx, captures: dict[str, list[Path]], out: Path, kind: str,
 
 
 def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
-           oracle: bool = False, rrd: Path | None = None, compare: tuple[Path, ...] = (),
-           seed: int | None = None) -> tuple[dict, list[str], float]:
+           oracle: list[str] | None = None, rrd: Path | None = None,
+           compare: tuple[Path, ...] = (), seed: int | None = None
+           ) -> tuple[dict, list[str], float]:
     """Track into ``out`` and evaluate it: ``tools.pipeline.evaluate``'s report (with the
-    track's path), the track's selected actions and the seconds. ``seed``: the filter's
-    (None: the run's seed)."""
+    track's path), the track's selected actions and the seconds. ``oracle``: the labels the
+    oracle-selection track holds (``oracle_labels``; None: the method's own track).
+    ``seed``: the filter's (None: the run's seed)."""
     with torch_threads(TORCH_THREADS):
         t0 = time.perf_counter()
         result = track(capture, bank, method=method, particles=ctx.settings.particles,
                        seed=ctx.settings.seed if seed is None else seed, recon=ctx.recon,
                        out=out, rrd=rrd,
-                       progress=ctx.progress, compare=compare, oracle=oracle)
+                       progress=ctx.progress, compare=compare, oracle=oracle is not None,
+                       oracle_labels=oracle)
         report = evaluate(out) | {"track": str(out)}
         return report, list(result.selected_action), time.perf_counter() - t0
+
+
+def oracle_labels(info: SequenceInfo) -> list[str]:
+    """The labels the oracle-selection track holds: the true action of every frame, and in a
+    crossfade's windows the action of the clip whose pose the frame mostly is
+    (``motion.crossfade.dominant_labels``). A window frame is labelled with the action
+    entered, so held to them the oracle left the previous action's pose at a window's first
+    frame for a model with no pose like it (tuning Set 14: 230 mm for the window's first 8
+    frames; the track 81 mm against 49 mm held to the larger weight's action)."""
+    if info.kind != "crossfade":
+        return list(info.labels)
+    return dominant_labels(info.labels, info.transition_frames)
 
 
 def _model_floor(ctx: _Ctx, bank: Path, capture: Path, labels: tuple[str, ...]
@@ -340,7 +356,7 @@ def _submit_tracks(run: _Run, s: ExperimentSet, groups: list[_Group],
                     tracks[(g, q, m, seed)] = run.workers.submit(
                         _track, run.ctx, capture, run.bank_dir(n, g.training, g.feature, kind),
                         method, run.track_path(n, g.training, g.feature, q.name, name),
-                        m == ORACLE, None, (), seed,
+                        oracle_labels(info[q.name]) if m == ORACLE else None, None, (), seed,
                         after=[bank_jobs[(g, kind)], prepared[capture]])
     for g in groups:
         for q in g.sequences:
