@@ -504,6 +504,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a filter setting (hulltrack.tracker.TrackerConfig), repeatable, e.g. "
                         "sharpness=1 model_mass=global estimate=selected action_label=model "
                         "for the paper's literal Eq. 1 and M5, or refine_steps=5")
+    p.add_argument("--oracle", action="store_true",
+                   help="the error budget's oracle-selection track: the particles held in the "
+                        "model of each frame's labelled action (independent banks; the "
+                        "capture's labels), to tell the cost of choosing the model from "
+                        "tracking within it")
     _recon_args(p, of_bank=True)
     p.add_argument("--rrd", type=Path, metavar="FILE",
                    help="a rerun recording of the track (error curves when the capture has mocap)")

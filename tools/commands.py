@@ -189,11 +189,13 @@ def cmd_track(args: argparse.Namespace) -> int:
     pipeline.tracker_config(args.particles, args.heading, settings)  # refused before any work
     out = args.out or pipeline.default_track_path(args.capture, args.bank, args.method,
                                                   args.particles, args.seed,
-                                                  heading=args.heading, tracker=settings)
+                                                  heading=args.heading, tracker=settings,
+                                                  oracle=args.oracle)
     result = pipeline.track(args.capture, args.bank, method=args.method,
                             particles=args.particles, seed=args.seed,
                             recon=_recon_asked(args) or None, out=out, rrd=args.rrd,
-                            height=args.height, heading=args.heading, tracker=settings)
+                            height=args.height, heading=args.heading, tracker=settings,
+                            oracle=args.oracle)
     note = pipeline.respread_message(result)
     if note:
         log.info(note)

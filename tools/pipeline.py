@@ -556,15 +556,18 @@ def capture_features(cap: Capture, bank, recon: ReconSettings, progress: bool = 
 
 def default_track_path(capture: Path, bank_dir: Path, method: str, particles: int,
                        seed: int, heading: str = "fixed",
-                       tracker: Mapping[str, Any] | None = None) -> Path:
+                       tracker: Mapping[str, Any] | None = None, oracle: bool = False) -> Path:
     """Where ``hulltrack track`` writes a track without ``--out``: in the capture, one folder
-    per bank, method, particles, seed and filter settings (a tracked heading or ``tracker``
-    settings other than the defaults get folders of their own)."""
+    per bank, method, particles, seed and filter settings (a tracked heading, ``tracker``
+    settings other than the defaults or the oracle-selection track get folders of their
+    own)."""
     cap = Capture.open(capture)
     key = {"bank": str(Path(bank_dir).resolve()), "method": method, "particles": particles,
            "seed": seed}
     if heading != "fixed":
         key["heading"] = heading
+    if oracle:
+        key["oracle"] = True
     if tracker:
         key["tracker"] = dict(sorted(tracker.items()))
     return cap.derived("track", key) / "track.npz"
@@ -608,7 +611,12 @@ def _oracle_models(cap: Capture, bank, labels: Sequence[str] | None = None) -> n
         raise UserError(f"{cap.root}: the oracle-selection track needs per-frame action labels "
                          "(capture.json 'labels' or the mocap's)")
     index = {m.name: k for k, m in enumerate(bank.models)}
-    return np.array([index.get(a, -1) for a in labels], dtype=np.int64)
+    hold = np.array([index.get(a, -1) for a in labels], dtype=np.int64)
+    if not np.any(hold >= 0):
+        raise UserError(f"{cap.root}: the oracle-selection track holds each frame's labelled "
+                         f"action, but no label ({', '.join(sorted(set(labels)))}) names a "
+                         f"model of the bank ({', '.join(index)})")
+    return hold
 
 
 def track(capture: Path, bank_dir: Path, method: str = "M5", particles: int = 500, seed: int = 0,
@@ -690,7 +698,7 @@ def _track(capture, bank_dir, method, config, seed, recon, out, rrd, progress, c
         save_track_with_sidecar(result, Path(out), {
             "capture": str(Path(capture).resolve()), "bank": str(Path(bank_dir).resolve()),
             "method": method, "particles": config.n_particles, "seed": seed,
-            "tracker": _changed_settings(config),
+            "tracker": _changed_settings(config), **({"oracle": True} if oracle else {}),
             "frames_without_evidence": blind.tolist()}, world)
     if rrd is not None:
         log_track(cap, bank, result, hulls, rrd, compare=_load_compared(compare),

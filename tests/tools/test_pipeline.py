@@ -7,6 +7,7 @@ then the cache behaviour: same settings reuse a result, other settings recompute
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from hulltrack.tools.io.track_file import load_track
 from hulltrack.tools.pipeline import (
     ReconSettings,
     capture_volume,
+    default_track_path,
     evaluate,
     hull_entry,
     reconstruct,
@@ -100,6 +102,17 @@ def test_train_track_evaluate_through_the_cli(studio, tmp_path, capsys):
     # a test subject with other proportions: loose bounds, the experiment measures it properly
     assert report["rms_mm"] < 150
     assert report["selection_accuracy"] is not None
+    # --oracle: the particles held in each frame's labelled action's model, in a folder and
+    # sidecar of its own
+    assert main(["track", str(studio / "test"), "--bank", str(bank), "--particles", "200",
+                 "--oracle", "-q"]) == 0
+    oracle_file = Path(capsys.readouterr().out.strip())
+    assert json.loads(oracle_file.with_suffix(".json").read_text())["oracle"] is True
+    assert "oracle" not in json.loads(track_file.with_suffix(".json").read_text())
+    labels = np.array(Capture.open(studio / "test").motion().labels)
+    held = load_track(oracle_file)
+    assert np.array_equal(np.array(manifest["actions"])[held.selected], labels)
+    assert oracle_file != default_track_path(studio / "test", bank, "M5", 200, 0)
     # M1 needs a unified bank: a clear error, exit code 2
     assert main(["track", str(studio / "test"), "--bank", str(bank), "--method", "M1"]) == 2
     assert "unified" in capsys.readouterr().err
@@ -205,3 +218,23 @@ def test_features_keep_their_subject_scale_through_the_cache(studio):
     np.testing.assert_array_equal(again.scale, first.scale)
     np.testing.assert_array_equal(again.values, first.values)
     assert describe(cap, progress=False, volume_norm="metric")[0].scale is None
+
+
+def test_the_oracle_holds_labels_that_name_the_banks_models():
+    from types import SimpleNamespace
+
+    from hulltrack.tools.io.errors import UserError
+    from hulltrack.tools.pipeline import _oracle_models
+
+    bank = SimpleNamespace(kind="independent",
+                           models=[SimpleNamespace(name="walk"), SimpleNamespace(name="jog")])
+    cap = SimpleNamespace(root=Path("caps/x"), labels=["wave"] * 3, n_frames=3,
+                          motion=lambda: None)
+    with pytest.raises(UserError, match=r"caps/x: .*no label \(wave\) names a model of the "
+                                        r"bank \(walk, jog\)"):
+        _oracle_models(cap, bank)
+    assert _oracle_models(cap, bank, ["jog", "wave", "walk"]).tolist() == [1, -1, 0]
+    with pytest.raises(ValueError, match="2 oracle labels for 3 frames"):
+        _oracle_models(cap, bank, ["jog", "walk"])
+    with pytest.raises(UserError, match="needs an independent bank"):
+        _oracle_models(cap, SimpleNamespace(kind="unified", models=bank.models))
