@@ -287,7 +287,7 @@ def test_experiment_runs_the_sets_of_its_spec_file(tmp_path, capsys):
 def test_the_tuning_sets_read_no_file_of_a_test_sequence():
     """tools/experiment/tuning.toml, the training-only checks every choice was made on: none
     of its clips (tracked or trained on) reads a file that a test sequence of sets.toml
-    reads, and it loads with its six sets (8-10 quick; 11, 12 and 13 whole)."""
+    reads, and it loads with its seven sets (8-10 quick; 11-14 whole)."""
     tuning = load_spec(SPEC_FILE.with_name("tuning.toml"))
     tests = {c.source for s in load_spec().sets_for(False).values() for q in s.sequences
              for c in q.clips}
