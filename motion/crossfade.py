@@ -40,6 +40,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from hulltrack.motion.procedural import transition_intervals
 from hulltrack.motion.rotations import slerp_pairs, smoothstep
 from hulltrack.motion.skeleton import (
     N_JOINTS,
@@ -87,14 +88,14 @@ def dominant_labels(labels: Sequence[str], transition_frames: int = 15) -> list[
     with each window frame named by the clip of the larger weight: the previous action while
     the entered clip's smoothstep weight is below 1/2, the entered one from there on.
 
-    A change of label at frame t is taken as the start of a ``transition_frames`` window, as
-    ``crossfade`` makes it; labels of any other origin should not be passed.
+    The windows are read from the label changes (``procedural.transition_intervals``), as
+    ``crossfade`` makes them; labels of any other origin should not be passed.
     """
     out = list(labels)
-    lab = np.asarray(out)
     lead = int(np.sum(smoothstep_weights(transition_frames) < 0.5))
-    for t in np.flatnonzero(lab[1:] != lab[:-1]) + 1:  # one pass per transition
-        out[t:t + lead] = [out[t - 1]] * len(out[t:t + lead])
+    for start, stop in transition_intervals(out, transition_frames):
+        end = min(start + lead, stop)
+        out[start:end] = [out[start - 1]] * (end - start)
     return out
 
 

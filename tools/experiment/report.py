@@ -244,8 +244,8 @@ def _seed_tables(results: dict) -> list[str]:
     lines = []
     for protocol, features in results.get("budget", {}).items():
         for feature, table in features.items():
-            rows = {row: cells["seed_rms"] for row, cells in table.items()
-                    if len(next(iter(cells.get("seed_rms", {}).values()), [])) > 1}
+            # a row has seed_rms only when its tracks were pooled over several seeds
+            rows = {row: cells["seed_rms"] for row, cells in table.items() if "seed_rms" in cells}
             if not rows:
                 continue
             n = max(len(v) for cells in rows.values() for v in cells.values())
