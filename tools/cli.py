@@ -6,7 +6,8 @@
     hulltrack describe     capture -> volume descriptors or shape contexts (cached)
     hulltrack train        captures of actions -> a model bank
     hulltrack track        capture + bank -> poses per frame
-    hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy
+    hulltrack evaluate     track -> RMS error (mm), per action, model-selection accuracy,
+                           and (--budget) where the error comes from
     hulltrack export       track -> world-frame motion as BVH, CSV or JSON
     hulltrack batch        any of the above stages on many captures (Dask)
     hulltrack experiment   the paper's Tables 1 and 2 on real mocap
@@ -519,6 +520,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true",
                    help="print the report as one JSON object on stdout (the summary goes to "
                         "stderr)")
+    p.add_argument("--budget", action="store_true",
+                   help="also the error budget over the same frames: the bank's nearest "
+                        "training pose, its model floor, the feature optimum (the pose the "
+                        "features alone point to) and the track, and which of them name the "
+                        "true action (needs the track's bank; fixed-heading tracks)")
 
     # issue 12 §4: the tracked motion in world coordinates (tools/io/motion_export.py)
     p = _command(sub, "export", "a track's motion in world coordinates: BVH, CSV or JSON")

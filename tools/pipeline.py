@@ -64,6 +64,7 @@ from hulltrack.tools.training_data import TrainingAction, action_data, join_clip
 from hulltrack.tools.world_motion import world_track
 from hulltrack.tracker import TrackerConfig, TrackResult
 from hulltrack.tracker import track as run_filter
+from hulltrack.tracker.budget import track_budget as _track_budget
 from hulltrack.tracker.metrics import (
     action_accuracy,
     heading_error_deg,
@@ -73,7 +74,8 @@ from hulltrack.tracker.metrics import (
 
 __all__ = ["DEFAULT_RECON", "DEFAULT_VOLUME", "FeatureSet", "HullSet", "ReconSettings",
            "capture_features", "capture_volume", "default_track_path", "describe", "evaluate",
-           "feature_entry", "hull_entry", "reconstruct", "respread_message", "track", "train"]
+           "feature_entry", "hull_entry", "reconstruct", "respread_message", "track",
+           "track_budget", "train"]
 
 # The capture volume of the synthetic studio (subject on a treadmill at the origin); a real
 # capture states its own in capture.json ("volume": [[xmin, ymin, zmin], [xmax, ymax, zmax]]).
@@ -735,17 +737,22 @@ def respread_message(result: TrackResult) -> str | None:
 
 
 # --------------------------------------------------------------------------- evaluate
-def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None) -> dict:
+def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None, *,
+             budget: bool = False, bank: Path | None = None) -> dict:
     """RMS joint error (mm, root-relative, test subject's skeleton), per action, and the
     fraction of frames whose selected model is the true action (all frames, and away from
     transitions: 15 frames either side).
 
-    ``track``: a track file (its sidecar names the capture), or a TrackResult with its
-    ``capture``.
+    ``track``: a track file (its sidecar names the capture and the bank), or a TrackResult
+    with its ``capture``. ``budget``: also the track's error budget, ``report["budget"]``
+    (``track_budget``); a TrackResult's needs its ``bank`` folder too.
     """
+    meta: dict = {}
     if isinstance(track, TrackResult):
         if capture is None:
             raise ValueError("evaluate: a TrackResult needs its capture")
+        if budget and bank is None:
+            raise ValueError("evaluate: the budget of a TrackResult needs its bank")
         result, name, blind = track, None, []
     else:
         path = Path(track)
@@ -795,5 +802,39 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None) -
             report["selection_accuracy"] = action_accuracy(result.selected_action, labels)
             report["selection_accuracy_away"] = action_accuracy(result.selected_action, labels,
                                                                 margin=15)
+    if budget:
+        where = name or "the track"
+        if bank is None:
+            if not isinstance(meta.get("bank"), str):
+                raise UserError(f"{Path(track).with_suffix('.json')}: the track sidecar does "
+                                "not name its bank, which the budget needs")
+            bank = Path(meta["bank"])
+        report["budget"] = track_budget(result, cap, Path(bank), labels or None,
+                                        meta.get("tracker") or {}, where)
     return report
+
+
+def track_budget(result: TrackResult, cap: Capture, bank_dir: Path,
+                 labels: Sequence[str] | None, tracker: Mapping[str, Any], where: str) -> dict:
+    """The error budget of a track on its capture (``tracker.budget.track_budget``): the
+    track's bank, its features of the capture (the cached ones the track saw) and its
+    filter settings (``tracker``, the sidecar's record of those that differ from the
+    defaults). A tracked heading is refused: the feature optimum is of the bank's heading."""
+    config = tracker_config(TrackerConfig().n_particles, tracker=tracker)
+    if config.heading != "fixed" or result.heading is not None:
+        raise UserError(f"{where}: the error budget is for tracks at the bank's heading; this "
+                        "one tracked the heading")
+    if not Path(bank_dir).is_dir():
+        raise UserError(f"{where}: its bank {bank_dir} is not there (moved or deleted?); the "
+                        "budget needs the bank the track was made with")
+    with bank_lock(bank_dir, wait=True, shared=True):
+        bank = load_bank(bank_dir)
+    if not set(result.actions) <= set(bank.actions):
+        raise UserError(f"{where}: its bank {bank_dir} has the actions {bank.actions}, not the "
+                        f"track's {list(result.actions)} (retrained since?)")
+    raw, _, _ = capture_features(cap, bank, _track_recon(bank, Path(bank_dir), None),
+                                 progress=False)
+    truth = cap.motion()
+    return _track_budget(bank, truth.skeleton, truth.poses, bank.normalize(raw), result.poses,
+                         result.selected_action, labels, config)
 

@@ -16,7 +16,9 @@ heading-free joint RMS (mm) on the test subject's skeleton, like ``tracker.metri
   tracking within it;
 - the method itself.
 
-The experiment assembles them, per sequence, into its "where the error comes from" table.
+The experiment assembles them, per sequence, into its "where the error comes from" table;
+``track_budget`` puts them together for one track of a user's own capture
+(``hulltrack evaluate --budget``), from the bank alone.
 """
 
 from __future__ import annotations
@@ -35,9 +37,14 @@ from hulltrack.motion.skeleton import (
 )
 from hulltrack.tracker.config import TrackerConfig
 from hulltrack.tracker.likelihood import observation_ok
-from hulltrack.tracker.state_space import BankStateSpace, median_step
+from hulltrack.tracker.metrics import pose_error, transition_mask
+from hulltrack.tracker.state_space import BankStateSpace, median_step, sample_labels
 
-__all__ = ["feature_optimum", "model_floor_mm", "representation_floor_mm", "torch_positions"]
+__all__ = ["BUDGET_FIGURES", "bank_model_floor_mm", "feature_optimum", "model_floor_mm",
+           "representation_floor_mm", "torch_positions", "track_budget"]
+
+BUDGET_FIGURES = ("nearest_training_pose", "model_floor", "feature_optimum", "track")
+"""The figures of ``track_budget``, from the data's floor to the track."""
 
 
 def _rotvec_to_matrix(r: torch.Tensor) -> torch.Tensor:
@@ -200,3 +207,97 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
         model[t] = k
         action[t] = ssm.action(k, np.asarray(x.double().cpu())[0])
     return poses, model, action
+
+
+def bank_model_floor_mm(bank: Any, skeleton: Skeleton, true_poses: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The model floor of a whole bank: per frame, the best of ``model_floor_mm`` over its
+    models (its defaults).
+
+    Over every model, not only the labelled action's: the filter may express a frame with
+    any model, and on a crossfaded transition the label changes before the motion does, so
+    the labelled model's floor is no floor there (the demo: 21.4 mm for the labelled model,
+    5.9 mm over both, M5 itself 16.9 mm).
+
+    Returns
+    -------
+    (T,) mm per frame and (T,) the action of that pose: the label of its model's training
+    sample nearest to the latent found (``ModelBank.pose_labels``, as the filter names its
+    estimate by default).
+    """
+    found = [model_floor_mm(m.gpdm, skeleton, true_poses) for m in bank.models]
+    mm = np.stack([f[0] for f in found])
+    k = mm.argmin(axis=0)
+    action = np.empty(len(k), dtype=object)
+    for i, (m, (_, x)) in enumerate(zip(bank.models, found)):
+        at = k == i
+        if at.any():
+            action[at] = sample_labels(np.asarray(m.gpdm.X),
+                                       np.asarray(bank.pose_labels(i), dtype=object), x[at])
+    return mm[k, np.arange(len(k))], action
+
+
+def track_budget(bank: Any, skeleton: Skeleton, true_poses: np.ndarray, features: np.ndarray,
+                 track_poses: np.ndarray, selected: Any, labels: Any = None,
+                 config: Any = None, margin: int = 15) -> dict[str, Any]:
+    """The error budget of one track on its capture (issue 11 §1 for a user's own data):
+    the nearest training pose of the bank's real frames, the bank's model floor
+    (``bank_model_floor_mm``), the feature optimum (``feature_optimum``) and the track, over
+    the same frames.
+
+    Parameters
+    ----------
+    bank : the ModelBank the track was made with (any kind: the floors are of its models).
+    skeleton, true_poses : the capture's ground truth (its subject's skeleton, (T, 51)).
+    features : (T, F) the frames' features in the bank's normalized units.
+    track_poses, selected : (T, 51) the track's estimate and (T,) its selected actions.
+    labels : (T,) the true actions, or None (then nothing is said of naming).
+    config : the track's TrackerConfig (Eq. 1's weights for the feature optimum).
+    margin : frames this close to a change of label are left out of the naming figures.
+
+    Returns
+    -------
+    dict: ``frames`` (those every figure scores: with evidence, and with a model of their
+    labelled action when there are labels) and ``frames_left_out``; ``rms_mm`` of each of
+    ``BUDGET_FIGURES``; ``steps_mm``, the differences along the chain (``model``: model
+    floor - nearest pose, ``features``: feature optimum - model floor, ``filter``: track -
+    feature optimum); ``naming_away``, the fraction of frames away from transitions on which
+    each figure's pose names the true action (None without labels); ``per_frame_mm`` (NaN on
+    the frames left out).
+    """
+    true_poses = np.asarray(true_poses, dtype=np.float64)
+    n = len(true_poses)
+    if len(features) != n or len(track_poses) != n or len(selected) != n:
+        raise ValueError(f"{len(features)} features, {len(track_poses)} track poses and "
+                         f"{len(selected)} selected actions for {n} true poses")
+    train_poses, train_labels = bank.training_poses()
+    near, j = representation_floor_mm(train_poses, skeleton, true_poses)
+    floor, floor_action = bank_model_floor_mm(bank, skeleton, true_poses)
+    fo_poses, fo_model, fo_action = feature_optimum(bank, features, config)
+    optimum = np.full(n, np.nan)
+    seen = fo_model >= 0
+    if seen.any():
+        optimum[seen] = pose_error(skeleton, fo_poses[seen], true_poses[seen]).per_frame_mm
+    per = dict(zip(BUDGET_FIGURES, (near, floor, optimum,
+                                    pose_error(skeleton, track_poses, true_poses).per_frame_mm)))
+    scored = np.logical_and.reduce([np.isfinite(v) for v in per.values()])
+    if labels is not None:
+        labels = np.asarray(list(labels), dtype=object)
+        if len(labels) != n:
+            raise ValueError(f"{len(labels)} labels for {n} frames")
+        scored &= np.isin(labels, list(bank.actions))
+    rms = {k: (float(np.sqrt(np.mean(v[scored] ** 2))) if scored.any() else None)
+           for k, v in per.items()}
+    chain = [rms[k] for k in BUDGET_FIGURES]
+    steps = {name: (None if a is None or b is None else b - a)
+             for name, a, b in zip(("model", "features", "filter"), chain, chain[1:])}
+    naming = None
+    if labels is not None:
+        away = scored & ~transition_mask(labels, margin)
+        named = dict(zip(BUDGET_FIGURES, (train_labels[j], floor_action, fo_action,
+                                          np.asarray(list(selected), dtype=object))))
+        naming = {k: (float(np.mean(v[away] == labels[away])) if away.any() else None)
+                  for k, v in named.items()}
+    return {"frames": int(scored.sum()), "frames_left_out": int(n - scored.sum()),
+            "rms_mm": rms, "steps_mm": steps, "naming_away": naming, "margin": margin,
+            "per_frame_mm": {k: np.where(scored, v, np.nan) for k, v in per.items()}}

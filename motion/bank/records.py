@@ -264,6 +264,18 @@ class ModelBank:
             labels[r] = rec.source if frac < 0.5 else rec.target
         return labels.astype(str)
 
+    def training_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """The real training frames of every model (no synthesized path sample), in model
+        order: (R, Dp) poses (``GPDM.training_poses``) and (R,) their actions. What the
+        representation floor (``tracker.budget.representation_floor_mm``) searches when only
+        the bank is at hand."""
+        poses, labels = [], []
+        for m in self.models:
+            real = ~np.asarray(m.sample_is_synthetic, dtype=bool)
+            poses.append(m.gpdm.training_poses().detach().cpu().numpy()[real])
+            labels.append(np.asarray(m.sample_action, dtype=object)[real])
+        return np.concatenate(poses), np.concatenate(labels).astype(str)
+
     def link_portals(self) -> None:
         """Fill every model's portal arrays from ``portals`` (portals.py, first one wins)."""
         arrays = portal_arrays([m.latent for m in self.models], self.portals)

@@ -279,6 +279,11 @@ class GPDM:
         """(f_O^V(x), sigma^2(x)) in float64 from one solve; ValueError for a pose-only model."""
         return self._p64().feature_mean_and_variance(x)
 
+    def training_poses(self) -> Tensor:
+        """(N, Dp) float64: the poses the model was trained on, exactly (L beta + offset, since
+        ``build`` stores beta = L^{-1} (Y - offset)); a bank file keeps no other copy."""
+        return self.pose_chol @ self.pose_beta + self.pose_offset
+
     def dynamics_noise(self) -> float:
         """Standard deviation sigma_D of the dynamics GP noise, in latent units."""
         return math.exp(0.5 * self.hyper["dyn_log_noise"])

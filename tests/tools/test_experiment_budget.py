@@ -36,6 +36,7 @@ from hulltrack.tools.experiment.sets import (
     load_spec,
 )
 from hulltrack.tools.io.jsonio import to_jsonable
+from hulltrack.tracker import budget as tracker_budget
 
 
 # --------------------------------------------------------------------------- no-model rule
@@ -118,7 +119,7 @@ def test_model_floor_is_the_best_model_per_frame(monkeypatch):
         return np.where(better, 2.0, 2.0), x
 
     bank = _Bank()
-    monkeypatch.setattr(floors, "_model_floor", fake)
+    monkeypatch.setattr(tracker_budget, "model_floor_mm", fake)
     motion = procedural_motion("walk", 7, seed=0)
     labels = ["a", "a", "x", "b", "b", "b", "a"]
     out, named = floors.model_floor_mm(bank, motion, labels)

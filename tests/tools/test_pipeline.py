@@ -7,6 +7,7 @@ then the cache behaviour: same settings reuse a result, other settings recompute
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -102,6 +103,26 @@ def test_train_track_evaluate_through_the_cli(studio, tmp_path, capsys):
     # a test subject with other proportions: loose bounds, the experiment measures it properly
     assert report["rms_mm"] < 150
     assert report["selection_accuracy"] is not None
+    # --budget: where the error comes from, over the same frames (here all: every frame has
+    # evidence and a model), from the bank the sidecar names
+    assert main(["evaluate", str(track_file), "--json", "--budget"]) == 0
+    out = capsys.readouterr()
+    budget = json.loads(out.out)["budget"]
+    assert "error budget over 60 frames" in out.err
+    assert budget["frames"] == 60 and len(budget["per_frame_mm"]["model_floor"]) == 60
+    assert budget["rms_mm"]["track"] == pytest.approx(report["rms_mm"])
+    # the model floor starts at the bank's nearest sample, so it is at most the nearest
+    # training pose (up to the pose GP's reconstruction of its own frames)
+    assert budget["rms_mm"]["model_floor"] <= budget["rms_mm"]["nearest_training_pose"] + 2.0
+    assert 0.0 <= budget["naming_away"]["feature_optimum"] <= 1.0
+    # a sidecar whose bank is gone: one line naming it, nothing else reported
+    moved = tmp_path / "moved.npz"
+    shutil.copy(track_file, moved)
+    meta = json.loads(track_file.with_suffix(".json").read_text())
+    moved.with_suffix(".json").write_text(json.dumps(meta | {"bank": str(tmp_path / "gone")}))
+    assert main(["evaluate", str(moved), "--budget"]) == 2
+    out = capsys.readouterr()
+    assert out.out == "" and len(out.err.strip().splitlines()) == 1 and "gone" in out.err
     # --oracle: the particles held in each frame's labelled action's model, in a folder and
     # sidecar of its own
     assert main(["track", str(studio / "test"), "--bank", str(bank), "--particles", "200",

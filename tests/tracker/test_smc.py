@@ -331,3 +331,58 @@ def test_real_feature_optimum_recovers_training_frames(real):
         assert pose_error(a.motion.skeleton, poses[ok], a.motion.poses[:30][ok]).rms_mm < 25.0
         again, _, _ = feature_optimum(bank, F)
         np.testing.assert_array_equal(np.nan_to_num(poses), np.nan_to_num(again))
+
+
+def test_bank_training_poses_are_its_real_frames(real):
+    """``ModelBank.training_poses``: the heading-free poses every model was trained on,
+    exactly (from the pose GP's stored factors), in model order, without the synthesized
+    path samples the independent models also hold."""
+    from hulltrack.motion.bank.building import heading_free
+
+    want = np.concatenate([heading_free(a.motion.poses) for a in real.acts])
+    for kind in ("independent", "unified"):
+        bank = real.banks[kind]
+        poses, labels = bank.training_poses()
+        np.testing.assert_allclose(poses, want, atol=1e-8)
+        assert list(labels) == ["walk"] * 90 + ["jog"] * 90
+    assert sum(m.n_samples for m in real.banks["independent"].models) > 180  # path samples
+
+
+def test_track_budget_of_a_perfect_track_on_training_frames(real):
+    """``tracker.budget.track_budget`` (``evaluate --budget``): on training frames the nearest
+    training pose is the frame itself and the model floor is near it; a track that is the
+    truth has no error, so the filter's step is minus the feature optimum; the steps are the
+    differences along the chain; a frame without evidence and one whose action has no model
+    are left out of every figure; naming counts the frames away from the change of label."""
+    from hulltrack.tracker.budget import BUDGET_FIGURES, track_budget
+
+    bank = real.banks["independent"]
+    walk, jog = real.acts
+    poses = np.concatenate([walk.motion.poses[:30], jog.motion.poses[:30]])
+    F = bank.normalize(np.concatenate([walk.features[:30], jog.features[:30]]))
+    F[3] = 0.0  # no evidence
+    labels = ["walk"] * 30 + ["jog"] * 30
+    selected = list(labels)
+    labels[50] = "wave"  # an action the bank has no model of
+    skel = walk.motion.skeleton
+    b = track_budget(bank, skel, poses, F, poses, selected, labels)
+    assert (b["frames"], b["frames_left_out"]) == (58, 2)
+    for k in BUDGET_FIGURES:
+        assert np.isnan(b["per_frame_mm"][k][[3, 50]]).all()
+        assert np.isfinite(np.delete(b["per_frame_mm"][k], [3, 50])).all()
+    rms = b["rms_mm"]
+    assert rms["nearest_training_pose"] < 1e-3 and rms["track"] < 1e-3
+    assert rms["model_floor"] < 5.0
+    assert rms["model_floor"] < rms["feature_optimum"] < 25.0
+    s = b["steps_mm"]
+    assert s["model"] == pytest.approx(rms["model_floor"] - rms["nearest_training_pose"])
+    assert s["features"] == pytest.approx(rms["feature_optimum"] - rms["model_floor"])
+    assert s["filter"] == pytest.approx(rms["track"] - rms["feature_optimum"])
+    assert b["naming_away"]["nearest_training_pose"] == 1.0
+    assert b["naming_away"]["track"] == 1.0
+    assert b["naming_away"]["feature_optimum"] >= 0.9
+    # without labels: every frame with evidence counts, and nothing is said of naming
+    unlabelled = track_budget(bank, skel, poses, F, poses, selected)
+    assert (unlabelled["frames"], unlabelled["naming_away"]) == (59, None)
+    with pytest.raises(ValueError, match="59 features"):
+        track_budget(bank, skel, poses, F[1:], poses, selected)

@@ -23,9 +23,11 @@ import numpy as np
 
 from hulltrack.motion.bank import ModelBank
 from hulltrack.motion.skeleton import Motion
-from hulltrack.tracker.budget import feature_optimum, representation_floor_mm
-from hulltrack.tracker.budget import model_floor_mm as _model_floor
-from hulltrack.tracker.state_space import sample_labels
+from hulltrack.tracker.budget import (
+    bank_model_floor_mm,
+    feature_optimum,
+    representation_floor_mm,
+)
 
 __all__ = ["feature_optimum_mm", "model_floor_mm", "nearest_pose_mm", "scored_frames"]
 
@@ -70,16 +72,7 @@ def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]
     if len(labels) != len(test):
         raise ValueError(f"{len(labels)} labels for the {len(test)} frames of {test.name!r}")
     names = [m.name for m in bank.models]
-    found = [_model_floor(m.gpdm, test.skeleton, test.poses) for m in bank.models]
-    mm = np.stack([f[0] for f in found])
-    k = mm.argmin(axis=0)
-    out = mm[k, np.arange(len(k))]
-    action = np.empty(len(k), dtype=object)
-    for i, (m, (_, x)) in enumerate(zip(bank.models, found)):
-        at = k == i
-        if at.any():
-            action[at] = sample_labels(np.asarray(m.gpdm.X),
-                                       np.asarray(bank.pose_labels(i), dtype=object), x[at])
+    out, action = bank_model_floor_mm(bank, test.skeleton, test.poses)
     out[~np.isin(labels, names)] = np.nan
     return out, action
 
