@@ -26,6 +26,7 @@ from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.recordings import log_capture
 from hulltrack.tools.studio.synth import FRAME_STORAGE, synthesize_capture
 from hulltrack.tools.subjects import body_params
+from hulltrack.tracker.budget import budget_summary
 
 __all__ = ["COMMANDS"]
 
@@ -218,7 +219,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         lines.append(f"selected model = true action on "
                      f"{100 * report['selection_accuracy']:.1f}% of frames")
     if report.get("budget") is not None:
-        lines += budget_lines(report["budget"])
+        lines += budget_summary(report["budget"])
     if args.json:
         # stdout holds exactly the one JSON object (for scripts); the summary is a message
         for line in lines:
@@ -227,32 +228,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     else:
         logs.result("\n".join(lines))
     return 0
-
-
-def budget_lines(budget: dict) -> list[str]:
-    """The summary lines of ``evaluate --budget`` (``tracker.budget.track_budget``'s dict)."""
-    from hulltrack.tracker.budget import BUDGET_FIGURES
-
-    names = dict(zip(BUDGET_FIGURES, ("nearest training pose", "model floor",
-                                      "feature optimum", "this track")))
-
-    def mm(v: float | None) -> str:
-        return "-" if v is None else f"{v:.1f}"
-
-    lines = [f"error budget over {budget['frames']} frames (RMS mm; "
-             f"{budget['frames_left_out']} left out: no evidence or no model): "
-             + ", ".join(f"{names[k]} {mm(budget['rms_mm'][k])}" for k in BUDGET_FIGURES)]
-    s = budget["steps_mm"]
-    if None not in s.values():
-        lines.append(f"  steps: the bank's poses {s['model']:+.1f} mm (model floor - nearest "
-                     f"pose), the features {s['features']:+.1f} mm (feature optimum - model "
-                     f"floor), the filter {s['filter']:+.1f} mm (track - feature optimum)")
-    if budget.get("naming_away") is not None:
-        lines.append(f"  true action named away from transitions ({budget['margin']} "
-                     "frames either side): " + ", ".join(
-                         f"{names[k]} {'-' if v is None else f'{100 * v:.0f}%'}"
-                         for k, v in budget["naming_away"].items()))
-    return lines
 
 
 def _track_again(track: Path) -> str:

@@ -2,7 +2,7 @@
 
 Training subject: walk and jog. Test subject (other body proportions): walk -> jog -> walk.
 Synthesize, reconstruct, describe, train the three kinds of bank, track with M1-M5, print the
-RMS table, write one rerun recording of the test sequence and two pictures: ``demo.png`` (every
+RMS table and M5's error budget (``tracker.budget.track_budget``), write one rerun recording of the test sequence and two pictures: ``demo.png`` (every
 method's per-frame error, the transitions shaded, and the actions each selected) and
 ``still.png`` (a frame of M5's track: hull and skeletons over a camera image).
 """
@@ -27,6 +27,7 @@ from hulltrack.tools.pipeline import evaluate, reconstruct, respread_message, tr
 from hulltrack.tools.recon_settings import ReconSettings
 from hulltrack.tools.studio.synth import synthesize_capture
 from hulltrack.tools.subjects import body_params
+from hulltrack.tracker.budget import budget_summary
 
 log = logging.getLogger(__name__)
 TRANSITION_FRAMES = 15  # procedural_sequence's default: the crossfades shaded in demo.png
@@ -79,14 +80,19 @@ def run_demo(out: Path = Path("demo_out"), rrd: Path | None | Literal["in out"] 
         note = respread_message(result)
         if note:
             log.info(note)
-        results[method] = evaluate(result, test)
+        # M5's error budget: where its millimetres come from (tracker.budget.track_budget)
+        results[method] = evaluate(result, test, budget=method == "M5", bank=banks[kind])
         tracks[method] = result
     table = format_table(results)
-    logs.result(table)
+    budget = results["M5"]["budget"]
+    first, *rest = budget_summary(budget)
+    logs.result("\n".join([table, "", f"M5's {first}", *rest]))
     summary = {"seconds": time.perf_counter() - t0, "size": list(size), "particles": particles,
                "methods": {m: {k: r[k] for k in ("rms_mm", "selection_accuracy",
                                                  "selection_accuracy_away")}
-                           for m, r in results.items()}}
+                           for m, r in results.items()},
+               "M5_budget": {k: budget[k] for k in ("frames", "rms_mm", "steps_mm",
+                                                    "naming_away")}}
     write_json(out / "results.json", summary)
     pictures = write_pictures(out, Capture.open(test), tracks, results, recon,
                               frame=test_frames + test_frames // 2)

@@ -40,8 +40,8 @@ from hulltrack.tracker.likelihood import observation_ok
 from hulltrack.tracker.metrics import pose_error, transition_mask
 from hulltrack.tracker.state_space import BankStateSpace, median_step, sample_labels
 
-__all__ = ["BUDGET_FIGURES", "bank_model_floor_mm", "feature_optimum", "model_floor_mm",
-           "representation_floor_mm", "torch_positions", "track_budget"]
+__all__ = ["BUDGET_FIGURES", "bank_model_floor_mm", "budget_summary", "feature_optimum",
+           "model_floor_mm", "representation_floor_mm", "torch_positions", "track_budget"]
 
 BUDGET_FIGURES = ("nearest_training_pose", "model_floor", "feature_optimum", "track")
 """The figures of ``track_budget``, from the data's floor to the track."""
@@ -301,3 +301,28 @@ def track_budget(bank: Any, skeleton: Skeleton, true_poses: np.ndarray, features
     return {"frames": int(scored.sum()), "frames_left_out": int(n - scored.sum()),
             "rms_mm": rms, "steps_mm": steps, "naming_away": naming, "margin": margin,
             "per_frame_mm": {k: np.where(scored, v, np.nan) for k, v in per.items()}}
+
+
+def budget_summary(budget: dict[str, Any]) -> list[str]:
+    """The summary lines of a ``track_budget`` dict (``hulltrack evaluate --budget``, the
+    demo): the figures, the steps between them, and which name the true action."""
+    names = dict(zip(BUDGET_FIGURES, ("nearest training pose", "model floor",
+                                      "feature optimum", "this track")))
+
+    def mm(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}"
+
+    lines = [f"error budget over {budget['frames']} frames (RMS mm; "
+             f"{budget['frames_left_out']} left out: no evidence or no model): "
+             + ", ".join(f"{names[k]} {mm(budget['rms_mm'][k])}" for k in BUDGET_FIGURES)]
+    s = budget["steps_mm"]
+    if None not in s.values():
+        lines.append(f"  steps: the bank's poses {s['model']:+.1f} mm (model floor - nearest "
+                     f"pose), the features {s['features']:+.1f} mm (feature optimum - model "
+                     f"floor), the filter {s['filter']:+.1f} mm (track - feature optimum)")
+    if budget.get("naming_away") is not None:
+        lines.append(f"  true action named away from transitions ({budget['margin']} "
+                     "frames either side): " + ", ".join(
+                         f"{names[k]} {'-' if v is None else f'{100 * v:.0f}%'}"
+                         for k, v in budget["naming_away"].items()))
+    return lines

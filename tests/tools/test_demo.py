@@ -39,6 +39,23 @@ def test_m5_follows_the_change_of_action(demo):
         pytest.approx(m5["rms_mm"])
 
 
+def test_the_demo_says_where_m5s_error_comes_from(demo):
+    """M5's error budget (``tracker.budget.track_budget``) over the test's frames: its track
+    figure is M5's RMS, the model floor is at most the nearest training pose (it starts at
+    the bank's nearest sample), and results.json keeps it."""
+    out, _, summary = demo
+    b = summary["M5_budget"]
+    rms = b["rms_mm"]
+    assert b["frames"] == 180
+    assert rms["track"] == pytest.approx(summary["methods"]["M5"]["rms_mm"])
+    assert rms["model_floor"] <= rms["nearest_training_pose"] + 2.0
+    assert b["steps_mm"]["features"] == pytest.approx(rms["feature_optimum"] - rms["model_floor"])
+    assert b["naming_away"]["track"] == pytest.approx(
+        summary["methods"]["M5"]["selection_accuracy_away"])
+    assert json.loads((out / "results.json").read_text())["M5_budget"]["rms_mm"] == \
+        pytest.approx(rms)
+
+
 def test_every_method_tracks_without_nan(demo):
     out, _, summary = demo
     for method in ("M1", "M2", "M3", "M4", "M5"):
