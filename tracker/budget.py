@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from hulltrack.motion.skeleton import (
+    JOINTS,
     N_JOINTS,
     PARENTS,
     Skeleton,
@@ -210,7 +211,7 @@ def feature_optimum(bank: Any, features: np.ndarray, config: Any = None, per_sam
 
 
 def bank_model_floor_mm(bank: Any, skeleton: Skeleton, true_poses: np.ndarray
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The model floor of a whole bank: per frame, the best of ``model_floor_mm`` over its
     models (its defaults).
 
@@ -221,20 +222,22 @@ def bank_model_floor_mm(bank: Any, skeleton: Skeleton, true_poses: np.ndarray
 
     Returns
     -------
-    (T,) mm per frame and (T,) the action of that pose: the label of its model's training
+    (T,) mm per frame; (T,) the action of that pose: the label of its model's training
     sample nearest to the latent found (``ModelBank.pose_labels``, as the filter names its
-    estimate by default).
+    estimate by default); (T, 51) the pose itself, f_O^P of that model at that latent.
     """
     found = [model_floor_mm(m.gpdm, skeleton, true_poses) for m in bank.models]
     mm = np.stack([f[0] for f in found])
     k = mm.argmin(axis=0)
     action = np.empty(len(k), dtype=object)
+    poses = np.zeros((len(k), N_JOINTS * 3))
     for i, (m, (_, x)) in enumerate(zip(bank.models, found)):
         at = k == i
         if at.any():
             action[at] = sample_labels(np.asarray(m.gpdm.X),
                                        np.asarray(bank.pose_labels(i), dtype=object), x[at])
-    return mm[k, np.arange(len(k))], action
+            poses[at] = np.asarray(m.gpdm.pose_mean(torch.as_tensor(x[at])))
+    return mm[k, np.arange(len(k))], action, poses
 
 
 def track_budget(bank: Any, skeleton: Skeleton, true_poses: np.ndarray, features: np.ndarray,
@@ -263,7 +266,8 @@ def track_budget(bank: Any, skeleton: Skeleton, true_poses: np.ndarray, features
     floor - nearest pose, ``features``: feature optimum - model floor, ``filter``: track -
     feature optimum); ``naming_away``, the fraction of frames away from transitions on which
     each figure's pose names the true action (None without labels); ``per_frame_mm`` (NaN on
-    the frames left out).
+    the frames left out); ``per_joint_mm``, each figure's RMS per joint (``JOINTS``) over
+    the frames scored (None when there are none): where in the body each step loses.
     """
     true_poses = np.asarray(true_poses, dtype=np.float64)
     n = len(true_poses)
@@ -272,14 +276,16 @@ def track_budget(bank: Any, skeleton: Skeleton, true_poses: np.ndarray, features
                          f"{len(selected)} selected actions for {n} true poses")
     train_poses, train_labels = bank.training_poses()
     near, j = representation_floor_mm(train_poses, skeleton, true_poses)
-    floor, floor_action = bank_model_floor_mm(bank, skeleton, true_poses)
+    floor, floor_action, floor_poses = bank_model_floor_mm(bank, skeleton, true_poses)
     fo_poses, fo_model, fo_action = feature_optimum(bank, features, config)
-    optimum = np.full(n, np.nan)
     seen = fo_model >= 0
-    if seen.any():
-        optimum[seen] = pose_error(skeleton, fo_poses[seen], true_poses[seen]).per_frame_mm
-    per = dict(zip(BUDGET_FIGURES, (near, floor, optimum,
-                                    pose_error(skeleton, track_poses, true_poses).per_frame_mm)))
+    fo_poses = np.where(seen[:, None], fo_poses, train_poses[j])  # placeholders: not scored
+    errors = [pose_error(skeleton, p, true_poses) for p in
+              (train_poses[j], floor_poses, fo_poses, np.asarray(track_poses))]
+    per = dict(zip(BUDGET_FIGURES, (e.per_frame_mm for e in errors)))
+    # the floors' own figures (the same poses as the errors' positions)
+    per["nearest_training_pose"], per["model_floor"] = near, floor
+    per["feature_optimum"] = np.where(seen, per["feature_optimum"], np.nan)
     scored = np.logical_and.reduce([np.isfinite(v) for v in per.values()])
     if labels is not None:
         labels = np.asarray(list(labels), dtype=object)
@@ -298,9 +304,15 @@ def track_budget(bank: Any, skeleton: Skeleton, true_poses: np.ndarray, features
                                           np.asarray(list(selected), dtype=object))))
         naming = {k: (float(np.mean(v[away] == labels[away])) if away.any() else None)
                   for k, v in named.items()}
+    per_joint = None
+    if scored.any():
+        per_joint = {k: dict(zip(JOINTS, 1000.0 * np.sqrt(np.mean(np.sum(
+            (e.est_positions[scored] - e.true_positions[scored]) ** 2, axis=2), axis=0))))
+            for k, e in zip(BUDGET_FIGURES, errors)}
     return {"frames": int(scored.sum()), "frames_left_out": int(n - scored.sum()),
             "rms_mm": rms, "steps_mm": steps, "naming_away": naming, "margin": margin,
-            "per_frame_mm": {k: np.where(scored, v, np.nan) for k, v in per.items()}}
+            "per_frame_mm": {k: np.where(scored, v, np.nan) for k, v in per.items()},
+            "per_joint_mm": per_joint}
 
 
 def budget_summary(budget: dict[str, Any]) -> list[str]:
@@ -325,4 +337,11 @@ def budget_summary(budget: dict[str, Any]) -> list[str]:
                      "frames either side): " + ", ".join(
                          f"{names[k]} {'-' if v is None else f'{100 * v:.0f}%'}"
                          for k, v in budget["naming_away"].items()))
+    joints = budget.get("per_joint_mm")
+    if joints is not None:
+        lost = {j: joints["feature_optimum"][j] - joints["model_floor"][j]
+                for j in joints["model_floor"]}
+        worst = sorted(lost, key=lost.get, reverse=True)[:3]
+        lines.append("  where the features lose most (feature optimum - model floor, per "
+                     "joint): " + ", ".join(f"{j} {lost[j]:+.1f} mm" for j in worst))
     return lines

@@ -86,6 +86,10 @@ class _GPDM:
     def __init__(self, X):
         self.X = X
 
+    def pose_mean(self, x):
+        # a pose that says where it was found: the latent in the first of 51 values
+        return np.pad(np.asarray(x), ((0, 0), (0, 50)))
+
 
 class _Model:
     def __init__(self, name):
@@ -130,6 +134,9 @@ def test_model_floor_is_the_best_model_per_frame(monkeypatch):
     assert list(named) == ["a", "b", "a", "a", "b", "b", "b"]
     with pytest.raises(ValueError, match="labels"):
         floors.model_floor_mm(bank, motion, labels[:3])
+    # the bank-level floor also gives each frame's pose, its model's f_O^P at the latent found
+    _, _, poses = tracker_budget.bank_model_floor_mm(bank, motion.skeleton, motion.poses)
+    np.testing.assert_array_equal(poses[:, 0], [0, 0.9, 0, 0, 0, 0, 0])
 
 
 def test_a_reference_names_actions_like_a_track():

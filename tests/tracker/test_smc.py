@@ -381,6 +381,15 @@ def test_track_budget_of_a_perfect_track_on_training_frames(real):
     assert b["naming_away"]["nearest_training_pose"] == 1.0
     assert b["naming_away"]["track"] == 1.0
     assert b["naming_away"]["feature_optimum"] >= 0.9
+    # per joint: the RMS over frames and joints is the root of the mean square over joints
+    from hulltrack.motion.skeleton import JOINTS
+
+    for k in BUDGET_FIGURES:
+        joint = b["per_joint_mm"][k]
+        assert list(joint) == list(JOINTS)
+        assert np.sqrt(np.mean(np.square(list(joint.values())))) == pytest.approx(
+            rms[k], rel=1e-6, abs=1e-3)
+    assert max(b["per_joint_mm"]["track"].values()) < 1e-3
     # without labels: every frame with evidence counts, and nothing is said of naming
     unlabelled = track_budget(bank, skel, poses, F, poses, selected)
     assert (unlabelled["frames"], unlabelled["naming_away"]) == (59, None)

@@ -72,7 +72,7 @@ def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]
     if len(labels) != len(test):
         raise ValueError(f"{len(labels)} labels for the {len(test)} frames of {test.name!r}")
     names = [m.name for m in bank.models]
-    out, action = bank_model_floor_mm(bank, test.skeleton, test.poses)
+    out, action, _ = bank_model_floor_mm(bank, test.skeleton, test.poses)
     out[~np.isin(labels, names)] = np.nan
     return out, action
 
