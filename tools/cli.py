@@ -547,6 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=registry.METHODS, default="M5", help="the tracking method")
     p.add_argument("--particles", type=positive_int, default=500, help="particles of the filter")
     p.add_argument("--seed", type=natural, default=0, help="seed of the particle filter")
+    p.add_argument("--budget", action="store_true",
+                   help="evaluate: also each track's error budget (as evaluate --budget): "
+                        "the nearest training pose, model floor and feature optimum")
     p.add_argument("--feature", choices=registry.FEATURE_TYPES, default=None,
                    help="describe's feature (volume; with --bank: the bank's)")
     p.add_argument("--camera", help="view of the shape contexts (first camera; with --bank: "

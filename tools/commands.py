@@ -284,7 +284,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
         raise UserError("batch: no captures given (paths, globs or --list FILE)")
     settings = resolve_settings(args.bank, _recon_asked(args), args.skip_bad_frames,
                                 args.feature, args.camera, args.volume_norm, args.method,
-                                args.particles, args.seed)
+                                args.particles, args.seed, args.budget)
     result = run_batch(captures, [s.strip() for s in args.stages.split(",") if s.strip()],
                        settings, out=args.out, scheduler=args.scheduler, workers=args.workers)
     s = result.summary

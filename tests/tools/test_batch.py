@@ -13,6 +13,7 @@ import shutil
 import signal
 import threading
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -138,6 +139,20 @@ def test_batch_equals_single_commands_and_reruns_nothing(studio, client, single,
     assert all(r["cached"] == STAGES for r in again.summary["captures"])
     assert _stamps(caps) == before
     assert [r["rms_mm"] for r in again.summary["captures"]] == [r["rms_mm"] for r in rows]
+    assert all(r["budget_rms_mm"] is None for r in rows)
+    # --budget: the evaluations again (their key changes), each with the track's budget, whose
+    # track figure is the row's RMS (every frame has a model); the tracks are not redone
+    with_budget = replace(settings, budget=True)
+    third = run_batch(caps, STAGES, with_budget, out=tmp_path / "out_b", client=client,
+                      progress=False)
+    for r, before_row in zip(third.summary["captures"], rows):
+        assert "evaluate" not in r["cached"] and "track" in r["cached"]
+        assert r["budget_rms_mm"]["track"] == pytest.approx(before_row["rms_mm"])
+        assert r["budget_rms_mm"]["model_floor"] <= r["budget_rms_mm"]["nearest_training_pose"] + 2
+    assert "budget: nearest pose / model floor / feature optimum" in \
+        (tmp_path / "out_b" / "summary.md").read_text()
+    with pytest.raises(ValueError, match="evaluate"):
+        run_batch(caps, ["reconstruct"], with_budget, client=client, progress=False)
 
 
 def test_failed_capture_stops_no_other_and_sets_the_exit_code(studio, client, tmp_path, capsys):

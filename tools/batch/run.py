@@ -84,6 +84,8 @@ def run_batch(captures: Sequence[Path], stages: Sequence[str], settings: BatchSe
     stages = order_stages(stages)
     if {"track", "evaluate"} & set(stages) and settings.bank is None:
         raise ValueError("the track and evaluate stages need a bank (--bank)")
+    if settings.budget and "evaluate" not in stages:
+        raise ValueError("--budget is the evaluate stage's: add evaluate to --stages")
     caps = [str(Path(c).resolve()) for c in dict.fromkeys(captures)]
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:

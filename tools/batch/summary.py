@@ -1,5 +1,6 @@
-"""The batch's summary table: one row per capture (frames, re-spreads, RMS, time, status),
-written as ``summary.json`` and ``summary.md``."""
+"""The batch's summary table: one row per capture (frames, re-spreads, RMS, time, status,
+and with ``--budget`` the track's error budget), written as ``summary.json`` and
+``summary.md``."""
 
 from __future__ import annotations
 
@@ -25,14 +26,14 @@ def capture_rows(captures: Sequence[str], stages: Sequence[str],
         recs = [records[(c, s)] for s in stages if (c, s) in records]
         failed = next((s for s in stages if (c, s) in errors), None)
         row: dict = {"capture": c, "status": "failed" if failed else "ok",
-                     "frames": None, "respread": None, "rms_mm": None,
+                     "frames": None, "respread": None, "rms_mm": None, "budget_rms_mm": None,
                      "seconds": float(sum(r["seconds"] for r in recs)),
                      "stage_seconds": {r["stage"]: r["seconds"] for r in recs},
                      "peak_rss_mb": max((r["peak_rss_mb"] for r in recs), default=None),
                      "cached": [r["stage"] for r in recs if r.get("cached")],
                      "error": f"{failed}: {errors[(c, failed)]}" if failed else None}
         for r in recs:
-            for k in ("frames", "respread", "rms_mm"):
+            for k in ("frames", "respread", "rms_mm", "budget_rms_mm"):
                 if r.get(k) is not None:
                     row[k] = r[k]
         rows.append(row)
@@ -47,19 +48,27 @@ def format_markdown(summary: Mapping) -> str:
     """The summary as a markdown table, with the batch's totals above it."""
     rows = summary["captures"]
     failed = sum(r["status"] == "failed" for r in rows)
+    budget = any(r.get("budget_rms_mm") for r in rows)  # evaluate --budget's column
     lines = [f"# Batch: {len(rows)} captures, {failed} failed",
              "",
              (f"Stages {', '.join(summary['stages'])}; {summary['workers']} worker(s); "
               f"{summary['seconds']:.1f} s wall; peak memory per worker "
               f"{_cell(summary.get('peak_rss_mb'), '{:.0f}')} MB."),
              "",
-             "| capture | status | frames | re-spreads | RMS (mm) | seconds | cached | error |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| capture | status | frames | re-spreads | RMS (mm) | seconds | cached | error |"
+             + (" budget: nearest pose / model floor / feature optimum (mm) |" if budget else ""),
+             "|---|---|---|---|---|---|---|---|" + ("---|" if budget else "")]
     for r in rows:
         error = (r["error"] or "").replace("|", "\\|").replace("\n", " ")
-        lines.append(f"| {r['capture']} | {r['status']} | {_cell(r['frames'])} | "
-                     f"{_cell(r['respread'])} | {_cell(r['rms_mm'], '{:.1f}')} | "
-                     f"{r['seconds']:.2f} | {', '.join(r['cached'])} | {error} |")
+        line = (f"| {r['capture']} | {r['status']} | {_cell(r['frames'])} | "
+                f"{_cell(r['respread'])} | {_cell(r['rms_mm'], '{:.1f}')} | "
+                f"{r['seconds']:.2f} | {', '.join(r['cached'])} | {error} |")
+        if budget:
+            b = r.get("budget_rms_mm") or {}
+            line += " " + " / ".join(_cell(b.get(k), "{:.1f}") for k in
+                                     ("nearest_training_pose", "model_floor",
+                                      "feature_optimum")) + " |"
+        lines.append(line)
     return "\n".join(lines) + "\n"
 
 

@@ -35,7 +35,7 @@ from hulltrack.tools import cache, pipeline
 from hulltrack.tools.io.atomic import is_temp_name
 from hulltrack.tools.io.bank_file import load_bank
 from hulltrack.tools.io.capture import Capture
-from hulltrack.tools.io.jsonio import canonical, read_json, write_json
+from hulltrack.tools.io.jsonio import canonical, read_json, to_jsonable, write_json
 from hulltrack.tools.io.lock import derived_lock
 from hulltrack.tools.io.track_file import load_track
 from hulltrack.tools.recon_settings import DEFAULT_RECON, ReconSettings
@@ -70,6 +70,7 @@ class BatchSettings:
     method: str = "M5"
     particles: int = 500
     seed: int = 0
+    budget: bool = False  # evaluate: also the track's error budget (``evaluate --budget``)
 
 
 def bank_fingerprint(bank_dir: Path) -> str:
@@ -90,7 +91,8 @@ def _agree(name: str, asked: Any, own: Any, bank: Path) -> Any:
 def resolve_settings(bank: Path | None = None, recon: dict | None = None,
                      skip_bad_frames: bool = False, feature: str | None = None,
                      camera: str | None = None, volume_norm: str | None = None,
-                     method: str = "M5", particles: int = 500, seed: int = 0) -> BatchSettings:
+                     method: str = "M5", particles: int = 500, seed: int = 0,
+                     budget: bool = False) -> BatchSettings:
     """The batch's settings from the options given (None: not given).
 
     Without a bank: the single commands' defaults for what is not given. With a bank: its
@@ -101,7 +103,7 @@ def resolve_settings(bank: Path | None = None, recon: dict | None = None,
     if bank is None:
         return BatchSettings(replace(DEFAULT_RECON, **recon), skip_bad_frames,
                              feature or "volume", camera, False, volume_norm or DEFAULT_VOLUME_NORM,
-                             method=method, particles=particles, seed=seed)
+                             method=method, particles=particles, seed=seed, budget=budget)
     if method not in registry.METHODS:
         raise ValueError(f"unknown method {method!r}; one of {list(registry.METHODS)}")
     bank = Path(bank).resolve()
@@ -118,7 +120,7 @@ def resolve_settings(bank: Path | None = None, recon: dict | None = None,
     cam = _agree("camera", camera, b.settings.get("camera"), bank)
     return BatchSettings(own_recon, skip_bad_frames, feature, cam, True,
                          volume_norm or norm, str(bank), bank_fingerprint(bank), method,
-                         particles, seed)
+                         particles, seed, budget)
 
 
 def capture_lock(capture: Path):
@@ -205,14 +207,19 @@ def _evaluate(capture: Path, s: BatchSettings) -> dict:
     if cap.motion() is None:
         return {"rms_mm": None, "note": "no mocap ground truth", "cached": False}
     key = _track_key(cap, s) | {"track": cache.file_sha256(out)}
+    if s.budget:  # only then: the evaluations saved without it stay valid
+        key["budget"] = True
     saved = out.parent / "evaluation.json"
     stamp = _stamp_matches(saved, key)
     cached = stamp is not None
-    report = stamp["report"] if cached else pipeline.evaluate(out)
+    report = stamp["report"] if cached else to_jsonable(pipeline.evaluate(out, budget=s.budget))
     if not cached:
         write_json(saved, {"key": key, "report": report})
+    budget = report.get("budget")
     return {"frames": report["frames"], "rms_mm": report["rms_mm"],
-            "selection_accuracy": report.get("selection_accuracy"), "cached": cached}
+            "selection_accuracy": report.get("selection_accuracy"), "cached": cached,
+            **({} if budget is None else {"budget_rms_mm": budget["rms_mm"],
+                                          "budget_steps_mm": budget["steps_mm"]})}
 
 
 STAGES: dict[str, Callable[[Path, BatchSettings], dict]] = {
