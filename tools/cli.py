@@ -525,6 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "training pose, its model floor, the feature optimum (the pose the "
                         "features alone point to) and the track, and which of them name the "
                         "true action (needs the track's bank; fixed-heading tracks)")
+    p.add_argument("--rrd", type=Path, metavar="FILE",
+                   help="with --budget: a rerun recording of the budget frame by frame")
 
     # issue 12 §4: the tracked motion in world coordinates (tools/io/motion_export.py)
     p = _command(sub, "export", "a track's motion in world coordinates: BVH, CSV or JSON")

@@ -208,7 +208,7 @@ def cmd_track(args: argparse.Namespace) -> int:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    report = pipeline.evaluate(args.track, budget=args.budget)
+    report = pipeline.evaluate(args.track, budget=args.budget, rrd=args.rrd)
     lines = [f"RMS joint error: {report['rms_mm']:.1f} mm over {report['frames']} frames"]
     lines += [f"  {action:>16}: {rms:.1f} mm"
               for action, rms in report.get("per_action_rms_mm", {}).items()]

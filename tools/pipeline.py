@@ -45,7 +45,13 @@ from hulltrack.tools.io.track_file import WorldTrack, load_track, save_track
 from hulltrack.tools.observers import Observer
 from hulltrack.tools.progress import ProgressBar, training_bars
 from hulltrack.tools.recon_settings import DEFAULT_RECON, ReconSettings
-from hulltrack.tools.recordings import DescribeRecording, ReconstructRecording, log_bank, log_track
+from hulltrack.tools.recordings import (
+    DescribeRecording,
+    ReconstructRecording,
+    log_bank,
+    log_budget,
+    log_track,
+)
 from hulltrack.tools.stages import (
     HullEvidence,
     HullFrame,
@@ -738,15 +744,18 @@ def respread_message(result: TrackResult) -> str | None:
 
 # --------------------------------------------------------------------------- evaluate
 def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None, *,
-             budget: bool = False, bank: Path | None = None) -> dict:
+             budget: bool = False, bank: Path | None = None, rrd: Path | None = None) -> dict:
     """RMS joint error (mm, root-relative, test subject's skeleton), per action, and the
     fraction of frames whose selected model is the true action (all frames, and away from
     transitions: 15 frames either side).
 
     ``track``: a track file (its sidecar names the capture and the bank), or a TrackResult
     with its ``capture``. ``budget``: also the track's error budget, ``report["budget"]``
-    (``track_budget``); a TrackResult's needs its ``bank`` folder too.
+    (``track_budget``); a TrackResult's needs its ``bank`` folder too. ``rrd``: a rerun
+    recording of the budget frame by frame (``recordings.log_budget``; needs ``budget``).
     """
+    if rrd is not None and not budget:
+        raise UserError(f"{rrd}: the recording is of the error budget: add --budget")
     meta: dict = {}
     if isinstance(track, TrackResult):
         if capture is None:
@@ -811,6 +820,10 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None, *
             bank = Path(meta["bank"])
         report["budget"] = track_budget(result, cap, Path(bank), labels or None,
                                         meta.get("tracker") or {}, where)
+        if rrd is not None:
+            log_budget(report["budget"], Path(rrd), cap.fps,
+                       f"{result.method} {Path(cap.root).name}", result.selected_action,
+                       labels or None)
     return report
 
 

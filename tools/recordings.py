@@ -30,7 +30,7 @@ from hulltrack.tools.stages import FeatureFrame, HullFrame
 from hulltrack.tracker.metrics import pose_error
 
 __all__ = ["DescribeRecording", "ReconstructRecording", "describe_track", "estimate_world",
-           "log_bank",
+           "log_bank", "log_budget",
            "log_capture", "log_models", "log_track", "track_frame_images"]
 
 log = logging.getLogger(__name__)
@@ -259,6 +259,42 @@ def track_frame_images(cap: Capture, i: int, silhouettes: Path | None) -> tuple[
         if m is not None:
             masks[n] = m
     return images, masks
+
+
+def log_budget(budget: dict, rrd: Path, fps: float, name: str,
+               selected: Sequence[str] | None = None,
+               labels: Sequence[str] | None = None) -> None:
+    """A track's error budget (``tracker.budget.track_budget``, ``evaluate --budget --rrd``)
+    frame by frame: its four figures as time series (``metrics/budget_mm/<figure>``; the
+    frames it leaves out are not logged), the selected and the true action, and its summary
+    as the description."""
+    from hulltrack.tracker.budget import BUDGET_FIGURES, budget_summary
+
+    per = budget["per_frame_mm"]
+    blueprint = rrlog.plots_blueprint("metrics/budget_mm", selection=selected is not None)
+    with rrlog.recording(rrd, blueprint, name=f"budget {name}") as rec:
+        summary = "\n".join(f"    {line.strip()}" for line in budget_summary(budget))
+        rrlog.log_description(rec, f"""
+# Error budget of `{name}`
+Per frame (`metrics/budget_mm/<figure>`, mm): the nearest of the bank's training poses, the
+bank's model floor (the nearest pose its models express), the feature optimum (the pose the
+frame's features alone point to) and the track. Between the floor and the optimum lies what
+the features cannot tell apart; between the optimum and the track what the filter adds or
+loses.
+
+{summary}
+""")
+        if selected is not None:
+            rrlog.log_selection_states(rec, list(dict.fromkeys([*selected, *(labels or [])])))
+        for i in range(len(per["track"])):
+            rrlog.set_frame(rec, i, fps)
+            for k in BUDGET_FIGURES:
+                if np.isfinite(per[k][i]):
+                    rrlog.log_scalar(rec, f"metrics/budget_mm/{k}", per[k][i])
+            if selected is not None and (i == 0 or selected[i] != selected[i - 1]):
+                rrlog.log_state(rec, "selection/action", selected[i])
+            if labels is not None and (i == 0 or labels[i] != labels[i - 1]):
+                rrlog.log_state(rec, "selection/truth", labels[i])
 
 
 def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,

@@ -17,6 +17,7 @@ One recording per command run (DESIGN.md). Entity paths::
     selection/truth                  StateChange: the true action (when the capture has labels)
     selection/log                    TextLog, one line per frame
     metrics/error_mm/<method>        per-frame error (only with ground truth)
+    metrics/budget_mm/<figure>       a track's error budget per frame (evaluate --budget --rrd)
     metrics/voxels/...               voxel counts
 
 The camera views draw the 3D skeletons and the hull surface through each camera's Pinhole
@@ -361,6 +362,18 @@ def default_blueprint(camera_names: Sequence[str], actions: Sequence[str] = (),
     bottom.append(rrb.Tabs(*side, name="plots"))
     return rrb.Blueprint(rrb.Vertical(rrb.Horizontal(*top), rrb.Horizontal(*bottom),
                                       row_shares=[3, 2]), collapse_panels=True)
+
+
+def plots_blueprint(series: str, selection: bool = False) -> rrb.Blueprint:
+    """Plots only (a recording with nothing in 3D, e.g. ``evaluate --budget --rrd``): the
+    time series under ``series``, the selected and true action, and the description."""
+    views = [rrb.TimeSeriesView(origin=series, name=series)]
+    if selection:
+        views.append(rrb.StateTimelineView(origin="selection", name="selected action",
+                                           contents=["/selection/action", "/selection/truth"]))
+    views.append(rrb.TextDocumentView(origin="description", name="about"))
+    shares = [3, *([1] if selection else []), 2]
+    return rrb.Blueprint(rrb.Vertical(*views, row_shares=shares), collapse_panels=True)
 
 
 def summarize_rrd(path: str | Path) -> dict[str, dict[str, int]]:

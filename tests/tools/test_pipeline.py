@@ -115,6 +115,18 @@ def test_train_track_evaluate_through_the_cli(studio, tmp_path, capsys):
     # training pose (up to the pose GP's reconstruction of its own frames)
     assert budget["rms_mm"]["model_floor"] <= budget["rms_mm"]["nearest_training_pose"] + 2.0
     assert 0.0 <= budget["naming_away"]["feature_optimum"] <= 1.0
+    # --rrd: the budget frame by frame, plots only; without --budget there is nothing to record
+    budget_rrd = tmp_path / "budget.rrd"
+    assert main(["evaluate", str(track_file), "--budget", "--rrd", str(budget_rrd), "-q"]) == 0
+    capsys.readouterr()
+    summary = rrlog.summarize_rrd(budget_rrd)
+    for figure in ("nearest_training_pose", "model_floor", "feature_optimum", "track"):
+        assert summary[f"/metrics/budget_mm/{figure}"]["Scalars"] == 60
+    assert "StateChange" in summary["/selection/truth"]
+    views = {(v["kind"], v["origin"]) for v in rrlog.summarize_blueprint(budget_rrd)}
+    assert ("TimeSeries", "metrics/budget_mm") in views and not any(k == "3D" for k, _ in views)
+    assert main(["evaluate", str(track_file), "--rrd", str(tmp_path / "no.rrd")]) == 2
+    assert "--budget" in capsys.readouterr().err and not (tmp_path / "no.rrd").exists()
     # a sidecar whose bank is gone: one line naming it, nothing else reported
     moved = tmp_path / "moved.npz"
     shutil.copy(track_file, moved)
