@@ -122,7 +122,7 @@ def test_the_shipped_file_loads():
     # the quick settings override the full ones only where the file says so
     assert spec.quick_settings.seed == spec.settings.seed
     assert spec.quick_settings.particles < spec.settings.particles
-    assert spec.settings.track_seeds == 3 and spec.quick_settings.track_seeds == 1
+    assert spec.settings.track_seeds == 3 and spec.quick_settings.track_seeds == 3
 
 
 def test_track_seeds_default_to_one_and_are_read():
