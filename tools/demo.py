@@ -2,9 +2,10 @@
 
 Training subject: walk and jog. Test subject (other body proportions): walk -> jog -> walk.
 Synthesize, reconstruct, describe, train the three kinds of bank, track with M1-M5, print the
-RMS table and M5's error budget (``tracker.budget.track_budget``), write one rerun recording of the test sequence and two pictures: ``demo.png`` (every
-method's per-frame error, the transitions shaded, and the actions each selected) and
-``still.png`` (a frame of M5's track: hull and skeletons over a camera image).
+RMS table and M5's error budget (``tracker.budget.track_budget``), write one rerun recording
+of the test sequence and two pictures: ``demo.png`` (every method's per-frame error, the
+transitions shaded, and the actions each selected) and ``still.png`` (a frame of M5's track:
+hull and skeletons over a camera image).
 """
 
 from __future__ import annotations

@@ -70,7 +70,7 @@ from hulltrack.tools.training_data import TrainingAction, action_data, join_clip
 from hulltrack.tools.world_motion import world_track
 from hulltrack.tracker import TrackerConfig, TrackResult
 from hulltrack.tracker import track as run_filter
-from hulltrack.tracker.budget import track_budget as _track_budget
+from hulltrack.tracker.budget import track_budget
 from hulltrack.tracker.metrics import (
     action_accuracy,
     heading_error_deg,
@@ -80,8 +80,7 @@ from hulltrack.tracker.metrics import (
 
 __all__ = ["DEFAULT_RECON", "DEFAULT_VOLUME", "FeatureSet", "HullSet", "ReconSettings",
            "capture_features", "capture_volume", "default_track_path", "describe", "evaluate",
-           "feature_entry", "hull_entry", "reconstruct", "respread_message", "track",
-           "track_budget", "train"]
+           "feature_entry", "hull_entry", "reconstruct", "respread_message", "track", "train"]
 
 # The capture volume of the synthetic studio (subject on a treadmill at the origin); a real
 # capture states its own in capture.json ("volume": [[xmin, ymin, zmin], [xmax, ymax, zmax]]).
@@ -751,8 +750,9 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None, *
 
     ``track``: a track file (its sidecar names the capture and the bank), or a TrackResult
     with its ``capture``. ``budget``: also the track's error budget, ``report["budget"]``
-    (``track_budget``); a TrackResult's needs its ``bank`` folder too. ``rrd``: a rerun
-    recording of the budget frame by frame (``recordings.log_budget``; needs ``budget``).
+    (``tracker.budget.track_budget``); a TrackResult's needs its ``bank`` folder too.
+    ``rrd``: a rerun recording of the budget frame by frame (``recordings.log_budget``; needs
+    ``budget``).
     """
     if rrd is not None and not budget:
         raise UserError(f"{rrd}: the recording is of the error budget: add --budget")
@@ -818,8 +818,8 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None, *
                 raise UserError(f"{Path(track).with_suffix('.json')}: the track sidecar does "
                                 "not name its bank, which the budget needs")
             bank = Path(meta["bank"])
-        report["budget"] = track_budget(result, cap, Path(bank), labels or None,
-                                        meta.get("tracker") or {}, where)
+        report["budget"] = _budget_of(result, cap, Path(bank), labels or None,
+                                      meta.get("tracker") or {}, where)
         if rrd is not None:
             log_budget(report["budget"], Path(rrd), cap.fps,
                        f"{result.method} {Path(cap.root).name}", result.selected_action,
@@ -827,8 +827,8 @@ def evaluate(track: Path | TrackResult, capture: Capture | Path | None = None, *
     return report
 
 
-def track_budget(result: TrackResult, cap: Capture, bank_dir: Path,
-                 labels: Sequence[str] | None, tracker: Mapping[str, Any], where: str) -> dict:
+def _budget_of(result: TrackResult, cap: Capture, bank_dir: Path,
+               labels: Sequence[str] | None, tracker: Mapping[str, Any], where: str) -> dict:
     """The error budget of a track on its capture (``tracker.budget.track_budget``): the
     track's bank, its features of the capture (the cached ones the track saw) and its
     filter settings (``tracker``, the sidecar's record of those that differ from the
@@ -848,6 +848,6 @@ def track_budget(result: TrackResult, cap: Capture, bank_dir: Path,
     raw, _, _ = capture_features(cap, bank, _track_recon(bank, Path(bank_dir), None),
                                  progress=False)
     truth = cap.motion()
-    return _track_budget(bank, truth.skeleton, truth.poses, bank.normalize(raw), result.poses,
-                         result.selected_action, labels, config)
+    return track_budget(bank, truth.skeleton, truth.poses, bank.normalize(raw), result.poses,
+                        result.selected_action, labels, config)
 

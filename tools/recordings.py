@@ -291,10 +291,10 @@ loses.
             for k in BUDGET_FIGURES:
                 if np.isfinite(per[k][i]):
                     rrlog.log_scalar(rec, f"metrics/budget_mm/{k}", per[k][i])
-            if selected is not None and (i == 0 or selected[i] != selected[i - 1]):
-                rrlog.log_state(rec, "selection/action", selected[i])
-            if labels is not None and (i == 0 or labels[i] != labels[i - 1]):
-                rrlog.log_state(rec, "selection/truth", labels[i])
+            if selected is not None:
+                rrlog.log_state_at(rec, "selection/action", selected, i)
+            if labels is not None:
+                rrlog.log_state_at(rec, "selection/truth", labels, i)
 
 
 def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
@@ -355,10 +355,9 @@ def log_track(cap: Capture, bank, result, hulls: HullSet, rrd: Path,
             for method, curve in curves.items():
                 rrlog.log_scalar(rec, f"metrics/error_mm/{method}", curve[i])
             chosen = result.selected_action[i]
-            if i == 0 or chosen != result.selected_action[i - 1]:
-                rrlog.log_state(rec, "selection/action", chosen)
-            if labels is not None and (i == 0 or labels[i] != labels[i - 1]):
-                rrlog.log_state(rec, "selection/truth", labels[i])
+            rrlog.log_state_at(rec, "selection/action", result.selected_action, i)
+            if labels is not None:
+                rrlog.log_state_at(rec, "selection/truth", labels, i)
             line = f"frame {i}: {chosen}"
             if labels is not None:
                 line += f" (true: {labels[i]})"

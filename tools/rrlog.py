@@ -268,6 +268,14 @@ def log_state(rec: rr.RecordingStream | None, path: str, state: str) -> None:
     rec.log(path, rr.StateChange(state=[state]))
 
 
+def log_state_at(rec: rr.RecordingStream | None, path: str, states: Sequence[str],
+                 i: int) -> None:
+    """Frame ``i``'s state of the per-frame ``states`` (``log_state``), logged only where it
+    changes (and on the first frame)."""
+    if i == 0 or states[i] != states[i - 1]:
+        log_state(rec, path, states[i])
+
+
 def log_text(rec: rr.RecordingStream | None, path: str, text: str, level: str = "INFO") -> None:
     """One line of a text log."""
     if rec is None:
@@ -332,6 +340,12 @@ def camera_view(name: str) -> rrb.Spatial2DView:
                              contents=["$origin/**", "/world/skeleton/**", "/world/hull/surface"])
 
 
+def _selection_view() -> rrb.StateTimelineView:
+    """The selected action above the true one, as named states over time."""
+    return rrb.StateTimelineView(origin="selection", name="selected action",
+                                 contents=["/selection/action", "/selection/truth"])
+
+
 def default_blueprint(camera_names: Sequence[str], actions: Sequence[str] = (),
                       series: Sequence[str] = ("metrics",), features: bool = False,
                       selection: bool = False) -> rrb.Blueprint:
@@ -355,8 +369,7 @@ def default_blueprint(camera_names: Sequence[str], actions: Sequence[str] = (),
             name="feature"))
     side = [rrb.TimeSeriesView(origin=s, name=s) for s in series]
     if selection:
-        side.append(rrb.StateTimelineView(origin="selection", name="selected action",
-                                          contents=["/selection/action", "/selection/truth"]))
+        side.append(_selection_view())
         side.append(rrb.TextLogView(origin="selection/log", name="per frame"))
     side.append(rrb.TextDocumentView(origin="description", name="about"))
     bottom.append(rrb.Tabs(*side, name="plots"))
@@ -369,8 +382,7 @@ def plots_blueprint(series: str, selection: bool = False) -> rrb.Blueprint:
     time series under ``series``, the selected and true action, and the description."""
     views = [rrb.TimeSeriesView(origin=series, name=series)]
     if selection:
-        views.append(rrb.StateTimelineView(origin="selection", name="selected action",
-                                           contents=["/selection/action", "/selection/truth"]))
+        views.append(_selection_view())
     views.append(rrb.TextDocumentView(origin="description", name="about"))
     shares = [3, *([1] if selection else []), 2]
     return rrb.Blueprint(rrb.Vertical(*views, row_shares=shares), collapse_panels=True)

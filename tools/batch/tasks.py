@@ -218,8 +218,7 @@ def _evaluate(capture: Path, s: BatchSettings) -> dict:
     budget = report.get("budget")
     return {"frames": report["frames"], "rms_mm": report["rms_mm"],
             "selection_accuracy": report.get("selection_accuracy"), "cached": cached,
-            **({} if budget is None else {"budget_rms_mm": budget["rms_mm"],
-                                          "budget_steps_mm": budget["steps_mm"]})}
+            **({} if budget is None else {"budget_rms_mm": budget["rms_mm"]})}
 
 
 STAGES: dict[str, Callable[[Path, BatchSettings], dict]] = {
