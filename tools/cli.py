@@ -471,6 +471,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "one GPDM of all (M1); topological (M2)")
     p.add_argument("--feature", choices=registry.FEATURE_TYPES, default="volume",
                    help="the feature type the bank learns")
+    p.add_argument("--camera", default=None,
+                   help="shape contexts: the view the bank learns (default: the camera whose "
+                        "silhouettes tell the training poses apart best; with --add: the "
+                        "bank's)")
     p.add_argument("--add", action="store_true",
                    help="add the --action(s) to the existing bank --out (trains only them)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bank --out")

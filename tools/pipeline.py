@@ -30,6 +30,7 @@ from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, SCALE_RULES, VOLUM
 from hulltrack.motion import registry
 from hulltrack.motion.bank import add_action, build_bank
 from hulltrack.motion.gpdm import GPDMConfig
+from hulltrack.motion.paths import pose_frame_positions
 from hulltrack.recon.hull import Grid, volume_coverage
 from hulltrack.tools import cache
 from hulltrack.tools.io.atomic import OutputExistsError, atomic_path, sweep_stale
@@ -67,6 +68,7 @@ from hulltrack.tools.stages import (
     volume_frames,
 )
 from hulltrack.tools.training_data import TrainingAction, action_data, join_clips, path_feature_fn
+from hulltrack.tools.view_choice import choose_view, clip_frame_ids
 from hulltrack.tools.world_motion import world_track
 from hulltrack.tracker import TrackerConfig, TrackResult
 from hulltrack.tracker import track as run_filter
@@ -328,6 +330,57 @@ def _training_action(name: str, captures: Sequence[Path], recon: ReconSettings, 
                       volume_norm=volume_norm if feature == "volume" else None)
 
 
+VIEW_CODEBOOK_EVERY = 10
+"""Shape contexts per camera's scoring codebook: every 10th (``_choose_view``)."""
+
+
+def _fit_codebook(loaded: Mapping[str, TrainingAction], seed: int, every: int = 1) -> Codebook:
+    """The shape contexts' codebook of a new bank: k-means over every training frame's
+    contexts (``every`` > 1: every ``every``-th of them, for a quicker codebook)."""
+    contexts = np.concatenate([t.features.contexts.reshape(-1, t.features.contexts.shape[-1])
+                               for t in loaded.values()])
+    return Codebook.fit(contexts[::every], k=100, seed=seed)
+
+
+def _choose_view(actions: Mapping[str, Path | Sequence[Path]], load, seed: int
+                 ) -> tuple[str, dict[str, float], dict[str, TrainingAction]]:
+    """The camera of a new shape-context bank (``tools.view_choice``) and its training
+    material: every camera that all training captures have is described and scored on the
+    training frames alone, each with a codebook of every ``VIEW_CODEBOOK_EVERY``-th
+    context (k-means on all of them, for 8 cameras, would take several times the bank's own
+    training); the bank's codebook is then fitted on all of the chosen view's. ``load(name,
+    captures, camera)`` is the bank's ``_training_action``."""
+    listed = {n: [captures] if isinstance(captures, (str, Path)) else list(captures)
+              for n, captures in actions.items()}
+    names = [Capture.open(c).camera_names for caps in listed.values() for c in caps]
+    cameras = [c for c in names[0] if all(c in other for other in names[1:])]
+    if not cameras:
+        raise UserError(f"the training captures share no camera (cameras: {names}); shape "
+                        "contexts need one view in all of them")
+    material, features = {}, {}
+    for cam in cameras:
+        material[cam] = {n: load(n, caps, cam) for n, caps in listed.items()}
+        book = _fit_codebook(material[cam], seed, every=VIEW_CODEBOOK_EVERY)
+        features[cam] = np.concatenate([action_data(t, book).features
+                                        for t in material[cam].values()])
+    first = next(iter(material[cameras[0]].values()))
+    skeleton = first.motion.skeleton
+    positions = np.concatenate([pose_frame_positions(t.motion, skeleton)
+                                for t in material[cameras[0]].values()])
+    clips, frames, start = [], [], 0
+    for t in material[cameras[0]].values():
+        c, f = clip_frame_ids(t.clip_lengths, start)
+        clips.append(c)
+        frames.append(f)
+        start += len(t.clip_lengths)
+    best, scores = choose_view(features, positions, np.concatenate(clips),
+                               np.concatenate(frames))
+    log.info("shape contexts of camera %s, the one that tells the training poses apart best "
+             "(pose of the feature-nearest training frame, RMS mm: %s)", best,
+             ", ".join(f"{c} {v:.1f}" for c, v in scores.items()))
+    return best, scores, material[best]
+
+
 def _capture_list(captures) -> list[str]:
     captures = [captures] if isinstance(captures, (str, Path)) else list(captures)
     return [str(Path(c).resolve()) for c in captures]
@@ -392,11 +445,11 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
         own = _bank_recon(bank)
         if own is not None and recon not in (own, DEFAULT_RECON):
             # asked for other settings than the bank's: the new model would learn other features
-            raise ValueError(f"{out}: --add trains with the bank's reconstruction settings "
+            raise UserError(f"{out}: --add trains with the bank's reconstruction settings "
                              f"({own}), not {recon}")
         recon = own or recon
         if camera is not None and bank.settings.get("camera", camera) != camera:
-            raise ValueError(f"{out}: the bank's camera is {bank.settings['camera']!r}, not "
+            raise UserError(f"{out}: the bank's camera is {bank.settings['camera']!r}, not "
                              f"{camera!r}")
         camera = bank.settings.get("camera", camera)
         volume_norm = bank_volume_norm(bank)
@@ -410,13 +463,18 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
         return _training_action(name, [Path(c) for c in captures], recon, feature, camera,
                                 progress, volume_norm)
 
-    loaded = {n: load(n, p) for n, p in actions.items()}
+    camera_scores = None
+    if feature == "shape-context" and bank is None and camera is None:
+        camera, camera_scores, loaded = _choose_view(
+            actions, lambda name, caps, cam: _training_action(
+                name, [Path(c) for c in caps], recon, feature, cam, progress, volume_norm),
+            seed)
+    else:
+        loaded = {n: load(n, p) for n, p in actions.items()}
     previous = ({n: load(n, p) for n, p in bank.settings["captures"].items()}
                 if bank is not None else {})
     if feature == "shape-context" and codebook is None:
-        contexts = np.concatenate([t.features.contexts.reshape(-1, t.features.contexts.shape[-1])
-                                   for t in loaded.values()])
-        codebook = Codebook.fit(contexts, k=100, seed=seed)
+        codebook = _fit_codebook(loaded, seed)
     interpolated: list[tuple] = []
     on_path = (lambda *p: interpolated.append(p)) if rrd is not None else None
     fn = path_feature_fn(feature, recon.voxel, previous | loaded, codebook, on_path)
@@ -437,6 +495,8 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
         bank.settings["captures"] = {n: _capture_list(p) for n, p in actions.items()}
         bank.settings["recon"] = asdict(recon)
         bank.settings["camera"] = next(iter(loaded.values())).camera.name
+        if camera_scores is not None:
+            bank.settings["camera_scores"] = camera_scores
         if feature == "volume":
             bank.settings["volume_norm"] = volume_norm
     if feature == "volume" and volume_norm in SCALE_RULES:

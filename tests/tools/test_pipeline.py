@@ -271,3 +271,27 @@ def test_the_oracle_holds_labels_that_name_the_banks_models():
         _oracle_models(cap, bank, ["jog", "walk"])
     with pytest.raises(UserError, match="needs an independent bank"):
         _oracle_models(cap, SimpleNamespace(kind="unified", models=bank.models))
+
+
+def test_a_shape_context_bank_learns_the_view_that_tells_its_poses_apart(studio, tmp_path):
+    from hulltrack.tools.io.bank_file import load_bank
+
+    actions = ["--action", f"walk={studio / 'walk'}", "--action", f"jog={studio / 'jog'}"]
+    bank = tmp_path / "sc"
+    assert main(["train", *actions, "--out", str(bank), "--feature", "shape-context",
+                 "--iters", "5", "-q"]) == 0
+    settings = load_bank(bank).settings
+    scores = settings["camera_scores"]
+    # every camera of the captures was scored on the training frames, and the lowest won
+    assert list(scores) == Capture.open(studio / "walk").camera_names
+    assert all(np.isfinite(v) and v > 0 for v in scores.values())
+    assert settings["camera"] == min(scores, key=scores.get)
+    # the paper's literal choice: one camera named by hand, nothing scored
+    fixed = tmp_path / "sc_cam3"
+    assert main(["train", *actions, "--out", str(fixed), "--feature", "shape-context",
+                 "--iters", "5", "--camera", "cam3", "-q"]) == 0
+    settings = load_bank(fixed).settings
+    assert settings["camera"] == "cam3" and "camera_scores" not in settings
+    # --add keeps the bank's view
+    assert main(["train", "--add", "--action", f"jog2={studio / 'jog'}", "--out", str(fixed),
+                 "--feature", "shape-context", "--iters", "5", "--camera", "cam1", "-q"]) == 2
