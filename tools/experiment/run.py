@@ -155,15 +155,21 @@ class _Run:
 
 # --------------------------------------------------------------------------- pipeline calls
 # Each is a job (``jobs.Workers``): module-level, its inputs and outputs files or small values.
-def _prepare(ctx: _Ctx, motion: Motion, path: Path, spec: dict) -> tuple[float, float]:
+def _prepare(ctx: _Ctx, motion: Motion, path: Path, spec: dict,
+             training: bool = False) -> tuple[float, float]:
     """Render a capture (unless cached) and describe it with every feature type; the
-    seconds of each."""
+    seconds of each. A ``training`` capture's shape contexts are described in every view:
+    a shape-context bank chooses its view among them (``tools.view_choice``), and the
+    learning-time table times training, not describing."""
     with torch_threads(TORCH_THREADS):
         t0 = time.perf_counter()
         render(motion, path, spec, ctx.settings, ctx.studio, ctx.progress)
         t1 = time.perf_counter()
+        cap = Capture.open(path)
         for feature in ctx.settings.features:
-            describe(Capture.open(path), ctx.recon, feature=feature, progress=ctx.progress)
+            views = cap.camera_names if training and feature == "shape-context" else [None]
+            for camera in views:
+                describe(cap, ctx.recon, feature=feature, camera=camera, progress=ctx.progress)
         return t1 - t0, time.perf_counter() - t1
 
 
@@ -246,7 +252,7 @@ def _render_set(run: _Run, s: ExperimentSet, trainings: list[Training]
         for a, clips in training.actions:
             paths = [run.captures / c.key for c in clips]
             for c, path in zip(clips, paths):
-                jobs.setdefault(path, (run.ctx, run.source.clip(c), path, clip_spec(c)))
+                jobs.setdefault(path, (run.ctx, run.source.clip(c), path, clip_spec(c), True))
             train_caps[training][a] = paths
     test_caps, infos = {}, []
     for q in s.sequences:
