@@ -13,12 +13,13 @@ view by hand (the paper's literal choice), and a bank records every camera's sco
 (``settings["camera_scores"]``).
 
 Why: one view's contour is ambiguous in ways that depend on where the camera stands against
-the motion. Measured on the tuning sets' training-only data (8-camera ring, the pose of the
-feature-nearest training frame for the test crossfade, RMS mm): on CMU walk / jog (tuning
-Set 12) the first camera gave 151.7 and the chosen one 87.5 (its training score 24.7 against
-the first camera's 64.2; the oblique views 64-88 mm, the axis-aligned 108-160: one view
-along or across the walk does not tell the left leg from the right); on the Bandai waves
-(tuning Set 14) the first camera 38.3, the chosen one 38.1.
+the motion. Measured on the tuning sets' training-only data (8-camera ring; the pose of the
+feature-nearest training frame for each frame of the test crossfade, RMS mm): on CMU walk /
+jog in a bank of subjects 7, 8 and 9 (tuning Set 12) the first camera gave 151.7 and the
+chosen one 87.5; the oblique views 64-88, the axis-aligned ones 108-160 (a view along or
+across the walk does not tell the left leg from the right), and their training scores 23-33
+against 41-65, whatever the codebook's seed (0-2) and with the scoring codebook's
+subsampling. On the Bandai waves (tuning Set 14) the first camera 38.3, the chosen one 38.1.
 """
 
 from __future__ import annotations
