@@ -257,3 +257,19 @@ def test_the_oracle_holds_the_dominant_clips_action_in_a_crossfade_only():
     assert lead == 5 and held == ["walk"] * (20 + lead) + ["jog"] * (30 - lead)
     real = SequenceInfo(4, "T2_r", "T2", "real", 50, "", ("13_30",), (), tf, "c/r", labels)
     assert oracle_labels(real) == list(labels)
+
+
+def test_a_sequence_of_actions_the_banks_lack_is_tracked_by_m5_for_its_oracle():
+    # leave-one-subject-out: subject 8's stride has no model in the banks without subject 8;
+    # track --oracle refuses such labels, so the experiment tracks M5 (every frame M5's own)
+    from hulltrack.tools.experiment.protocols import Training
+    from hulltrack.tools.experiment.records import SequenceInfo
+    from hulltrack.tools.experiment.run import oracle_hold
+
+    bank = Training("loso_s08", (("walk", ()), ("jog", ())), left_out=8, missing=("stride",))
+    stride = SequenceInfo(3, "T1_08_05", "T1", "single", 4, "", ("08_05",), (), 15, "c/s",
+                          ("stride",) * 4)
+    assert oracle_hold(stride, bank) is None
+    mixed = SequenceInfo(3, "T2_s08", "T2", "real", 4, "", ("08_01",), (), 15, "c/m",
+                         ("walk", "stride", "stride", "walk"))
+    assert oracle_hold(mixed, bank) == ["walk", "stride", "stride", "walk"]

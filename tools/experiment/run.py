@@ -224,6 +224,18 @@ def oracle_labels(info: SequenceInfo) -> list[str]:
     return dominant_labels(info.labels, info.transition_frames)
 
 
+def oracle_hold(info: SequenceInfo, training: Training) -> list[str] | None:
+    """The labels the sequence's oracle-selection track holds in ``training``'s bank
+    (``oracle_labels``), or None when none of them names an action the bank has a model of:
+    then every frame is M5's own (the oracle's rule for a frame with no model), so the track
+    is M5's (leave-one-subject-out: subject 8's stride 08_05 in the banks without subject 8).
+    ``track --oracle`` refuses such labels; the experiment still needs the sequence's track,
+    whose frames all count as "no model"."""
+    labels = oracle_labels(info)
+    known = {a for a, _ in training.actions}
+    return labels if known.intersection(labels) else None
+
+
 def _model_floor(ctx: _Ctx, bank: Path, capture: Path, labels: tuple[str, ...]
                  ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], float]:
     """The sequence's per-frame model floor (``floors.model_floor_mm``), its feature optimum
@@ -362,7 +374,8 @@ def _submit_tracks(run: _Run, s: ExperimentSet, groups: list[_Group],
                     tracks[(g, q, m, seed)] = run.workers.submit(
                         _track, run.ctx, capture, run.bank_dir(n, g.training, g.feature, kind),
                         method, run.track_path(n, g.training, g.feature, q.name, name),
-                        oracle_labels(info[q.name]) if m == ORACLE else None, None, (), seed,
+                        oracle_hold(info[q.name], g.training) if m == ORACLE else None, None,
+                        (), seed,
                         after=[bank_jobs[(g, kind)], prepared[capture]])
     for g in groups:
         for q in g.sequences:
