@@ -8,7 +8,9 @@ frame is matched to the training frame nearest to it in that feature, leaving ou
 within ``window`` of it in its own clip (so that the match is a pose seen again: a later
 cycle, another clip, action or subject, not the next frame). The camera's score is the RMS
 joint distance between the frames' poses and their matches' (``pose_separation_mm``); the
-lowest score wins, ties going to the earlier camera. ``train --camera NAME`` still fixes the
+lowest score wins if it is clearly lower than the first camera's (by ``MARGIN``, 10%: twice
+the scores' spread over codebook seeds), else the first camera stays; ties go to the earlier
+camera. ``train --camera NAME`` still fixes the
 view by hand (the paper's literal choice), and a bank records every camera's score
 (``settings["camera_scores"]``).
 
@@ -32,6 +34,9 @@ from hulltrack.descriptors.normalize import FeatureNormalizer
 
 WINDOW = 10
 """Frames either side of a training frame, in its own clip, that may not be its match."""
+
+MARGIN = 0.1
+"""How much lower (relative) another camera's score must be to replace the first camera."""
 
 _CHUNK = 1024  # rows of the distance matrix at a time (memory: _CHUNK x N floats)
 
@@ -80,13 +85,18 @@ def pose_separation_mm(features: np.ndarray, positions: np.ndarray, clip_ids: np
 
 
 def choose_view(features_by_camera: Mapping[str, np.ndarray], positions: np.ndarray,
-                clip_ids: np.ndarray, frame_ids: np.ndarray,
-                window: int = WINDOW) -> tuple[str, dict[str, float]]:
+                clip_ids: np.ndarray, frame_ids: np.ndarray, window: int = WINDOW,
+                margin: float = MARGIN) -> tuple[str, dict[str, float]]:
     """The camera of lowest ``pose_separation_mm`` and every camera's score.
 
     ``features_by_camera``: each camera's (N, F) raw features of the same N training frames,
     in the order ties are broken by (the earlier wins). A camera whose score is NaN (no
-    admissible match) loses to any other.
+    admissible match) loses to any other. The first camera (the paper-literal default, and
+    the one the bank took before) is kept unless the lowest score is below ``1 - margin``
+    times its own: the scores move by up to ~5% with the codebook's seed, and on the Bandai
+    waves (tuning Set 14) a near tie (26.8 against 27.3 mm) had chosen a view in which M5
+    named the wave on 54% of frames away from transitions (seeds 0-2; 100% in the first
+    camera's, seed 0) and tracked 41.7 mm against 38.3.
     """
     if not features_by_camera:
         raise ValueError("choose_view: no cameras to choose from")
@@ -95,6 +105,9 @@ def choose_view(features_by_camera: Mapping[str, np.ndarray], positions: np.ndar
     order = list(scores)
     best = min(order, key=lambda c: (np.isnan(scores[c]), scores[c] if not np.isnan(scores[c])
                                      else 0.0, order.index(c)))
+    first = order[0]
+    if not np.isnan(scores[first]) and not scores[best] < (1.0 - margin) * scores[first]:
+        best = first
     return best, scores
 
 

@@ -275,6 +275,7 @@ def test_the_oracle_holds_labels_that_name_the_banks_models():
 
 def test_a_shape_context_bank_learns_the_view_that_tells_its_poses_apart(studio, tmp_path):
     from hulltrack.tools.io.bank_file import load_bank
+    from hulltrack.tools.view_choice import MARGIN
 
     actions = ["--action", f"walk={studio / 'walk'}", "--action", f"jog={studio / 'jog'}"]
     bank = tmp_path / "sc"
@@ -285,7 +286,10 @@ def test_a_shape_context_bank_learns_the_view_that_tells_its_poses_apart(studio,
     # every camera of the captures was scored on the training frames, and the lowest won
     assert list(scores) == Capture.open(studio / "walk").camera_names
     assert all(np.isfinite(v) and v > 0 for v in scores.values())
-    assert settings["camera"] == min(scores, key=scores.get)
+    best = min(scores, key=scores.get)
+    first = next(iter(scores))
+    clearly = scores[best] < (1 - MARGIN) * scores[first]
+    assert settings["camera"] == (best if clearly else first)
     # the paper's literal choice: one camera named by hand, nothing scored
     fixed = tmp_path / "sc_cam3"
     assert main(["train", *actions, "--out", str(fixed), "--feature", "shape-context",

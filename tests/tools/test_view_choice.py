@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hulltrack.tools.view_choice import choose_view, clip_frame_ids, pose_separation_mm
+from hulltrack.tools.view_choice import MARGIN, choose_view, clip_frame_ids, pose_separation_mm
 
 
 def _two_takes(n: int = 30, offset: float = 0.01):
@@ -39,6 +39,28 @@ def test_an_uninformative_view_loses_to_an_informative_one():
     assert best == "camB"
     assert scores["camB"] == pytest.approx(10.0, rel=0.05)
     assert scores["camA"] > 5 * scores["camB"]
+
+
+def test_the_first_camera_stays_unless_another_is_clearly_better():
+    pos, clip, frame = _two_takes(offset=0.01)
+    rng = np.random.default_rng(1)
+    good = pos[:, 0, :2]
+    noise = rng.normal(size=(len(pos), 5))
+    s_noise = pose_separation_mm(noise, pos, clip, frame)
+    s_good = pose_separation_mm(good, pos, clip, frame)
+    ratio = s_good / s_noise
+    assert ratio < 0.5
+    # a clearly better second camera replaces the first; asked for more than it gains, not
+    best, _ = choose_view({"cam0": noise, "cam1": good}, pos, clip, frame)
+    assert best == "cam1"
+    best, _ = choose_view({"cam0": noise, "cam1": good}, pos, clip, frame,
+                          margin=1.0 - 0.5 * ratio)
+    assert best == "cam0"
+    # a near tie keeps the first camera even where the other scores a little lower
+    near = good + 1e-3 * rng.normal(size=good.shape)
+    scores = choose_view({"cam0": near, "cam1": good}, pos, clip, frame)[1]
+    assert abs(scores["cam1"] - scores["cam0"]) < MARGIN * scores["cam0"]
+    assert choose_view({"cam0": near, "cam1": good}, pos, clip, frame)[0] == "cam0"
 
 
 def test_ties_go_to_the_earlier_camera_and_no_admissible_match_loses():
