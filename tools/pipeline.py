@@ -349,41 +349,37 @@ def _choose_view(actions: Mapping[str, Path | Sequence[Path]], load, seed: int
     training frames alone, each with a codebook of every ``VIEW_CODEBOOK_EVERY``-th
     context (k-means on all of them, for 8 cameras, would take several times the bank's own
     training); the bank's codebook is then fitted on all of the chosen view's. ``load(name,
-    captures, camera)`` is the bank's ``_training_action``."""
-    listed = {n: [captures] if isinstance(captures, (str, Path)) else list(captures)
-              for n, captures in actions.items()}
-    names = [Capture.open(c).camera_names for caps in listed.values() for c in caps]
+    captures, camera)`` is ``_train``'s loader of an action's training material."""
+    names = [Capture.open(c).camera_names for caps in actions.values() for c in _paths(caps)]
     cameras = [c for c in names[0] if all(c in other for other in names[1:])]
     if not cameras:
         raise UserError(f"the training captures share no camera (cameras: {names}); shape "
                         "contexts need one view in all of them")
     material, features = {}, {}
     for cam in cameras:
-        material[cam] = {n: load(n, caps, cam) for n, caps in listed.items()}
+        material[cam] = {n: load(n, caps, cam) for n, caps in actions.items()}
         book = _fit_codebook(material[cam], seed, every=VIEW_CODEBOOK_EVERY)
         features[cam] = np.concatenate([action_data(t, book).features
                                         for t in material[cam].values()])
-    first = next(iter(material[cameras[0]].values()))
-    skeleton = first.motion.skeleton
-    positions = np.concatenate([pose_frame_positions(t.motion, skeleton)
-                                for t in material[cameras[0]].values()])
-    clips, frames, start = [], [], 0
-    for t in material[cameras[0]].values():
-        c, f = clip_frame_ids(t.clip_lengths, start)
-        clips.append(c)
-        frames.append(f)
-        start += len(t.clip_lengths)
-    best, scores = choose_view(features, positions, np.concatenate(clips),
-                               np.concatenate(frames))
+    # the poses are the same in every view: take them, and the clips, from the first
+    taken = list(material[cameras[0]].values())
+    skeleton = taken[0].motion.skeleton
+    positions = np.concatenate([pose_frame_positions(t.motion, skeleton) for t in taken])
+    clips, frames = clip_frame_ids([n for t in taken for n in t.clip_lengths])
+    best, scores = choose_view(features, positions, clips, frames)
     log.info("shape contexts of camera %s, the one that tells the training poses apart best "
              "(pose of the feature-nearest training frame, RMS mm: %s)", best,
              ", ".join(f"{c} {v:.1f}" for c, v in scores.items()))
     return best, scores, material[best]
 
 
+def _paths(captures: Path | str | Sequence[Path | str]) -> list[Path]:
+    """An action's training captures as a list: one capture or several."""
+    return [Path(captures)] if isinstance(captures, (str, Path)) else [Path(c) for c in captures]
+
+
 def _capture_list(captures) -> list[str]:
-    captures = [captures] if isinstance(captures, (str, Path)) else list(captures)
-    return [str(Path(c).resolve()) for c in captures]
+    return [str(c.resolve()) for c in _paths(captures)]
 
 
 def _bank_recon(bank) -> ReconSettings | None:
@@ -458,17 +454,13 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
             raise UserError(f"{out}: the bank already has action(s) {clash}")
     codebook = Codebook.from_dict(bank.codebook) if bank is not None and bank.codebook else None
 
-    def load(name: str, captures) -> TrainingAction:
-        captures = [captures] if isinstance(captures, (str, Path)) else list(captures)
-        return _training_action(name, [Path(c) for c in captures], recon, feature, camera,
-                                progress, volume_norm)
+    def load(name: str, captures, view: str | None = camera) -> TrainingAction:
+        return _training_action(name, _paths(captures), recon, feature, view, progress,
+                                volume_norm)
 
     camera_scores = None
     if feature == "shape-context" and bank is None and camera is None:
-        camera, camera_scores, loaded = _choose_view(
-            actions, lambda name, caps, cam: _training_action(
-                name, [Path(c) for c in caps], recon, feature, cam, progress, volume_norm),
-            seed)
+        camera, camera_scores, loaded = _choose_view(actions, load, seed)
     else:
         loaded = {n: load(n, p) for n, p in actions.items()}
     previous = ({n: load(n, p) for n, p in bank.settings["captures"].items()}

@@ -75,8 +75,8 @@ def pose_separation_mm(features: np.ndarray, positions: np.ndarray, clip_ids: np
         near = (clip[lo:hi, None] == clip[None, :]) & (
             np.abs(frame[lo:hi, None] - frame[None, :]) <= window)
         d[near] = np.inf
-        match[lo:hi] = d.argmin(axis=1)
-        match[lo:hi][np.isinf(d.min(axis=1))] = -1
+        j = d.argmin(axis=1)
+        match[lo:hi] = np.where(np.isinf(d[np.arange(hi - lo), j]), -1, j)
     ok = match >= 0
     if not ok.any():
         return float("nan")
