@@ -346,11 +346,14 @@ def find_end_points(
             threshold = float(np.percentile(dist, f))
         else:
             raise ValueError(f"find_end_points: unknown rule {rule!r} {RULES}")
+    # the maxima are taken over the admissible pairs only: mocap clips often begin or end in
+    # a shared rest pose, whose pairs at the clips' ends would otherwise suppress every pair
+    # within the radius of them and leave two such actions without any end point
     sim = -dist
+    sim[:_MARGIN] = sim[-_MARGIN:] = -np.inf
+    sim[:, :_MARGIN] = sim[:, -_MARGIN:] = -np.inf
     peak = sim >= maximum_filter(sim, size=2 * radius + 1, mode="nearest")
-    peak &= dist <= threshold
-    peak[:_MARGIN] = peak[-_MARGIN:] = False
-    peak[:, :_MARGIN] = peak[:, -_MARGIN:] = False
+    peak &= np.isfinite(sim) & (dist <= threshold)
     cand = np.argwhere(peak)
     cand = cand[np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")]
     kept: list[tuple[int, int]] = []

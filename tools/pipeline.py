@@ -28,7 +28,7 @@ import numpy as np
 from hulltrack.descriptors.shape_context import Codebook
 from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, SCALE_RULES, VOLUME_NORMS
 from hulltrack.motion import registry
-from hulltrack.motion.bank import add_action, build_bank
+from hulltrack.motion.bank import ModelBank, add_action, build_bank, portal_groups
 from hulltrack.motion.gpdm import GPDMConfig
 from hulltrack.motion.paths import pose_frame_positions
 from hulltrack.recon.hull import Grid, volume_coverage
@@ -82,7 +82,8 @@ from hulltrack.tracker.metrics import (
 
 __all__ = ["DEFAULT_RECON", "DEFAULT_VOLUME", "FeatureSet", "HullSet", "ReconSettings",
            "capture_features", "capture_volume", "default_track_path", "describe", "evaluate",
-           "feature_entry", "hull_entry", "reconstruct", "respread_message", "track", "train"]
+           "feature_entry", "hull_entry", "reconstruct", "respread_message", "track", "train",
+           "unjoined_actions"]
 
 # The capture volume of the synthetic studio (subject on a treadmill at the origin); a real
 # capture states its own in capture.json ("volume": [[xmin, ymin, zmin], [xmax, ymax, zmax]]).
@@ -496,10 +497,28 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
                                            | _clip_scales(loaded, actions))
         for msg in odd_training_sizes(bank.settings["subject_scales"]):
             log.warning("%s", msg)
+    unjoined = unjoined_actions(bank)
+    if unjoined is not None:
+        log.warning("%s: %s", out, unjoined)
     save_bank(bank, out)
     if rrd is not None:
         log_bank(bank, rrd, interpolated)
     return bank
+
+
+def unjoined_actions(bank: ModelBank) -> str | None:
+    """The warning for an independent bank whose actions the transition paths do not all join
+    (``portal_groups``; None when they do): M4, all of whose particles sit in one model,
+    cannot switch between the groups; M3 re-spreads and M5 keeps particles in every model."""
+    if bank.kind != "independent" or len(bank.models) < 2:
+        return None
+    groups = portal_groups(len(bank.models), bank.portals)
+    if len(groups) < 2:
+        return None
+    names = " | ".join(", ".join(bank.actions[m] for m in g) for g in groups)
+    return (f"the transition paths join the actions only in groups ({names}): no pair of "
+            f"frames of two groups is alike enough for an end point, or no path between them "
+            f"passed P2, so M4 cannot switch from one group to another")
 
 
 def _clip_scales(loaded: Mapping[str, TrainingAction],

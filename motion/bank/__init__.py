@@ -18,7 +18,13 @@ from hulltrack.motion.bank.building import (
     heading_free,
     linear_path_features,
 )
-from hulltrack.motion.bank.portals import PathRecord, Portal, path_portals, portal_arrays
+from hulltrack.motion.bank.portals import (
+    PathRecord,
+    Portal,
+    path_portals,
+    portal_arrays,
+    portal_groups,
+)
 from hulltrack.motion.bank.records import (
     SAMPLE_FIELDS,
     ActionData,
@@ -45,4 +51,5 @@ __all__ = [
     "linear_path_features",
     "path_portals",
     "portal_arrays",
+    "portal_groups",
 ]

@@ -26,8 +26,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.sparse import coo_array
+from scipy.sparse.csgraph import connected_components
 
-__all__ = ["PathRecord", "Portal", "path_portals", "portal_arrays"]
+__all__ = ["PathRecord", "Portal", "path_portals", "portal_arrays", "portal_groups"]
 
 
 @dataclass(frozen=True)
@@ -150,3 +152,23 @@ def portal_arrays(latents: Sequence[np.ndarray],
         model[p.sample] = p.target_model
         latent[p.sample] = latents[p.target_model][p.target_sample]
     return out
+
+
+def portal_groups(n_models: int, portals: Sequence[Portal]) -> list[list[int]]:
+    """The groups of models that portal moves join: strongly connected components of the
+    directed graph m -> n of the portals, each sorted, in the order of their first model.
+
+    One group holds every model when a particle can travel through portals from any model
+    to any other, as M4 (all its particles in one model) must to switch action; a model alone
+    in its group can be reached (or left) only by a re-spread.
+    """
+    if n_models <= 0:
+        return []
+    src = np.array([p.model for p in portals], dtype=np.int64)
+    dst = np.array([p.target_model for p in portals], dtype=np.int64)
+    graph = coo_array((np.ones(len(src)), (src, dst)), shape=(n_models, n_models))
+    _, label = connected_components(graph, directed=True, connection="strong")
+    groups: dict[int, list[int]] = {}
+    for m, g in enumerate(label):
+        groups.setdefault(int(g), []).append(m)
+    return sorted(groups.values(), key=lambda g: g[0])

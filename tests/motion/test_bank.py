@@ -21,6 +21,7 @@ from hulltrack.motion.bank import (
     add_action,
     build_bank,
     portal_arrays,
+    portal_groups,
 )
 from hulltrack.motion.gpdm import GPDMConfig
 from hulltrack.motion.paths import PathOptions, transition_paths
@@ -138,6 +139,17 @@ def test_portal_arrays_first_portal_wins_and_bad_portals():
         portal_arrays([x0], [Portal(0, 0, 1, 0, 0)])
     with pytest.raises(ValueError, match="sample out of range"):
         portal_arrays([x0, x1], [Portal(0, 0, 1, 2, 0)])
+
+
+def test_portal_groups_are_the_models_a_particle_can_travel_between(bank3):
+    # 0 <-> 1 both ways, 1 -> 2 one way only, 3 alone
+    portals = [Portal(0, 0, 1, 0, 0), Portal(1, 0, 0, 0, 0), Portal(1, 1, 2, 0, 1)]
+    assert portal_groups(4, portals) == [[0, 1], [2], [3]]
+    assert portal_groups(4, portals + [Portal(2, 0, 1, 1, 1), Portal(3, 0, 2, 0, 2),
+                                       Portal(0, 1, 3, 0, 2)]) == [[0, 1, 2, 3]]
+    assert portal_groups(2, []) == [[0], [1]] and portal_groups(0, []) == []
+    # the procedural gaits' paths join every model of the bank
+    assert portal_groups(len(bank3.models), bank3.portals) == [list(range(len(NAMES)))]
 
 
 _ints = st.integers(-1, 10_000)

@@ -117,7 +117,9 @@ def test_end_points_are_local_maxima_below_the_threshold(clips):
     for i, j in pairs:
         assert dist[i, j] <= thr + eps
         assert 2 <= i < len(pa) - 2 and 2 <= j < len(pb) - 2
-        win = dist[max(0, i - r):i + r + 1, max(0, j - r):j + r + 1]
+        # a maximum among the admissible pairs (2 frames from both clips' ends)
+        win = dist[max(2, i - r):min(len(pa) - 2, i + r + 1),
+                   max(2, j - r):min(len(pb) - 2, j + r + 1)]
         assert dist[i, j] <= win.min() + eps
     # one cycle pair gives one or a few pairs: at most ~3 per (walk cycle x jog cycle) cell
     cells = (len(pa) / 32.0) * (len(pb) / 21.0)
@@ -128,6 +130,19 @@ def test_end_points_are_local_maxima_below_the_threshold(clips):
     assert strict == pairs[:1]
     pct = find_end_points(pa, pb, rule="percentile", factor=1.0, max_pairs=None)
     assert pct and all(dist[i, j] <= np.percentile(dist, 1.0) + eps for i, j in pct)
+
+
+def test_clips_from_one_rest_pose_get_an_end_point_beside_it():
+    """Two clips that leave one rest pose (as mocap takes often do) are most alike at their
+    first frames, which are too close to the ends to be end points; the best admissible
+    pair, the first frames 2 from the ends, is one, and is not suppressed by them."""
+    t = np.arange(30, dtype=np.float64)
+    rest = np.zeros((17, 3))
+    a = rest + (t ** 2)[:, None, None] * np.array([1e-3, 0.0, 0.0])   # (30, 17, 3)
+    b = rest + (t ** 2)[:, None, None] * np.array([0.0, 1e-3, 0.0])
+    dist = cdist(a.reshape(30, -1), b.reshape(30, -1))
+    assert np.unravel_index(dist.argmin(), dist.shape) == (0, 0)     # the corner is best
+    assert find_end_points(a, b, threshold=1.0, max_pairs=None) == [(2, 2)]
 
 
 # ------------------------------------------------------------------------------- synthesis

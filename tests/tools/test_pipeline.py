@@ -26,6 +26,7 @@ from hulltrack.tools.pipeline import (
     hull_entry,
     reconstruct,
     track,
+    unjoined_actions,
 )
 from hulltrack.tracker import TrackResult
 
@@ -299,3 +300,20 @@ def test_a_shape_context_bank_learns_the_view_that_tells_its_poses_apart(studio,
     # --add keeps the bank's view
     assert main(["train", "--add", "--action", f"jog2={studio / 'jog'}", "--out", str(fixed),
                  "--feature", "shape-context", "--iters", "5", "--camera", "cam1", "-q"]) == 2
+
+
+def test_train_names_the_actions_no_transition_path_joins():
+    import dataclasses
+
+    from hulltrack.motion.bank import build_bank
+    from tests.motion.tiny_banks import CONFIG, make_actions, path_features
+
+    bank = build_bank(make_actions(), "independent", path_feature_fn=path_features,
+                      gpdm_config=CONFIG)
+    assert unjoined_actions(bank) is None  # the gaits' paths join them all
+    first = [p for p in bank.portals if {p.model, p.target_model} == {0, 1}]
+    cut = dataclasses.replace(bank, portals=first)  # model 2 reachable from no other
+    msg = unjoined_actions(cut)
+    assert msg is not None and "M4 cannot switch" in msg
+    assert f"({bank.actions[0]}, {bank.actions[1]} | {bank.actions[2]})" in msg
+    assert unjoined_actions(dataclasses.replace(cut, kind="unified")) is None
