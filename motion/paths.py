@@ -22,7 +22,11 @@ keeps pairs below the ``factor``-th percentile of all pair distances instead; an
 the most similar pair of any two closer than ``radius`` (ties of plateaus), so that one gait
 cycle pair yields one or two end points (the paper: "whenever the left or right leg touched
 the ground"). Pairs within 2 frames of a clip's ends are dropped, since a path's junction test
-needs two samples beyond each end point (below).
+needs two samples beyond each end point (below); the maxima are those among the remaining
+pairs. **An action of several clips** (captures, takes, subjects; ``clips_a``, ``clips_b``):
+each pair of clips is searched on its own (steps, maxima and margins never cross from one
+clip to the next, since the jump between two takes is no motion), and each path is
+synthesized within the clips of its end points.
 
 Synthesis (4.2.2)
 -----------------
@@ -82,6 +86,7 @@ height linearly with them.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -103,6 +108,7 @@ from hulltrack.motion.skeleton import (
 __all__ = [
     "PathOptions",
     "TransitionPath",
+    "clip_spans",
     "find_end_points",
     "pose_angles",
     "pose_frame_positions",
@@ -300,6 +306,8 @@ def find_end_points(
     factor: float | None = None,
     radius: int = 8,
     max_pairs: int | None = 8,
+    clips_a: Sequence[int] | None = None,
+    clips_b: Sequence[int] | None = None,
 ) -> list[tuple[int, int]]:
     """End points of transition paths between two clips (Sec. 4.2.1).
 
@@ -319,11 +327,17 @@ def find_end_points(
         Non-maximum suppression radius in frames (window 2 radius + 1 in both clips).
     max_pairs : int or None
         Keep at most this many pairs, the most similar (None: all).
+    clips_a, clips_b : sequence of int, optional
+        The lengths of the clips that ``pos_a`` / ``pos_b`` join (an action trained from
+        several captures or takes; None: one clip). A clip's frames are compared with the
+        other action's as they are, but no step, maximum or margin crosses from one clip to
+        the next: the jump between two takes is no motion of the subject's.
 
     Returns
     -------
     list of (i, j), sorted by distance (most similar first); every pair is a local maximum of
-    the similarity, below the threshold, and at least 2 frames from both clips' ends.
+    the similarity among the pairs of its two clips, below the threshold, and at least 2 frames
+    from both of its clips' ends.
     """
     ya, yb = _flat(pos_a), _flat(pos_b)
     if radius < 1 or int(radius) != radius:
@@ -332,12 +346,12 @@ def find_end_points(
     if min(len(ya), len(yb)) < 2 * _MARGIN + 1:
         raise ValueError(f"find_end_points: clips of {len(ya)} and {len(yb)} frames are too short "
                          f"(need {2 * _MARGIN + 1})")
+    spans_a, spans_b = clip_spans(len(ya), clips_a), clip_spans(len(yb), clips_b)
     dist = cdist(ya, yb)
     if threshold is None:
         if rule == "step":
             f = 6.0 if factor is None else float(factor)
-            steps = np.concatenate([np.linalg.norm(np.diff(ya, axis=0), axis=1),
-                                    np.linalg.norm(np.diff(yb, axis=0), axis=1)])
+            steps = np.concatenate([_clip_steps(ya, spans_a), _clip_steps(yb, spans_b)])
             threshold = f * float(np.median(steps))
         elif rule == "percentile":
             f = 5.0 if factor is None else float(factor)
@@ -346,23 +360,49 @@ def find_end_points(
             threshold = float(np.percentile(dist, f))
         else:
             raise ValueError(f"find_end_points: unknown rule {rule!r} {RULES}")
-    # the maxima are taken over the admissible pairs only: mocap clips often begin or end in
-    # a shared rest pose, whose pairs at the clips' ends would otherwise suppress every pair
-    # within the radius of them and leave two such actions without any end point
-    sim = -dist
-    sim[:_MARGIN] = sim[-_MARGIN:] = -np.inf
-    sim[:, :_MARGIN] = sim[:, -_MARGIN:] = -np.inf
-    peak = sim >= maximum_filter(sim, size=2 * radius + 1, mode="nearest")
-    peak &= np.isfinite(sim) & (dist <= threshold)
+    # the maxima are taken over each clip pair's admissible pairs only: mocap clips often begin
+    # or end in a shared rest pose, whose pairs at the clips' ends would otherwise suppress
+    # every pair within the radius of them and leave two such actions without any end point
+    peak = np.zeros(dist.shape, dtype=bool)
+    block = np.full(dist.shape, -1, dtype=np.int64)
+    for ka, (a0, a1) in enumerate(spans_a):
+        for kb, (b0, b1) in enumerate(spans_b):
+            if min(a1 - a0, b1 - b0) < 2 * _MARGIN + 1:
+                continue  # a clip too short to hold an end point
+            sim = -dist[a0:a1, b0:b1]
+            sim[:_MARGIN] = sim[-_MARGIN:] = -np.inf
+            sim[:, :_MARGIN] = sim[:, -_MARGIN:] = -np.inf
+            peak[a0:a1, b0:b1] = (sim >= maximum_filter(sim, size=2 * radius + 1, mode="nearest")
+                                  ) & np.isfinite(sim)
+            block[a0:a1, b0:b1] = ka * len(spans_b) + kb
+    peak &= dist <= threshold
     cand = np.argwhere(peak)
     cand = cand[np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")]
     kept: list[tuple[int, int]] = []
     for i, j in cand:  # greedy suppression of plateau ties (a handful of candidates)
-        if all(max(abs(i - p), abs(j - q)) > radius for p, q in kept):
+        if all(max(abs(i - p), abs(j - q)) > radius or block[i, j] != block[p, q]
+               for p, q in kept):
             kept.append((int(i), int(j)))
             if max_pairs is not None and len(kept) >= max_pairs:
                 break
     return kept
+
+
+def clip_spans(n: int, clips: Sequence[int] | None) -> list[tuple[int, int]]:
+    """The [start, stop) frames of each clip of a motion of n frames that joins clips of the
+    given lengths (None: one clip)."""
+    if clips is None:
+        return [(0, n)]
+    lengths = [int(c) for c in clips]
+    if sum(lengths) != n or min(lengths, default=0) < 1:
+        raise ValueError(f"clip lengths {lengths} do not split a motion of {n} frames")
+    stops = np.cumsum(lengths)
+    return [(int(b - c), int(b)) for b, c in zip(stops, lengths)]
+
+
+def _clip_steps(y: np.ndarray, spans: list[tuple[int, int]]) -> np.ndarray:
+    """The frame-to-frame steps ||y_{k+1} - y_k|| within each clip (none across two clips)."""
+    return np.concatenate([np.linalg.norm(np.diff(y[a:b], axis=0), axis=1) for a, b in spans])
 
 
 # ------------------------------------------------------------------------------- synthesis
@@ -580,6 +620,8 @@ def transition_paths(
     motion_b: Motion,
     options: PathOptions | None = None,
     include_rejected: bool = False,
+    clips_a: Sequence[int] | None = None,
+    clips_b: Sequence[int] | None = None,
 ) -> list[TransitionPath]:
     """All transition paths between two actions, both directions (P3), one per end point pair
     (P4).
@@ -594,6 +636,11 @@ def transition_paths(
         (``synthesize_path``); the defaults when None.
     include_rejected : bool
         Also return the paths that failed P2.
+    clips_a, clips_b : sequence of int, optional
+        The lengths of the clips each motion joins (None: one clip). Each path is synthesized
+        within the clips of its end points: P1's windows, the junction test and P2's moves of
+        the end points stay inside them, and its ``i``, ``j`` (``i0``, ``j0``) are frames of the
+        whole motions.
 
     Returns
     -------
@@ -604,16 +651,36 @@ def transition_paths(
     opts = PathOptions() if options is None else options
     skel = motion_a.skeleton
     pa, pb = pose_frame_positions(motion_a, skel), pose_frame_positions(motion_b, skel)
-    pairs = find_end_points(pa, pb, **opts.end_point_kwargs())
+    pairs = find_end_points(pa, pb, **opts.end_point_kwargs(), clips_a=clips_a, clips_b=clips_b)
     name_a, name_b = _action_name(motion_a), _action_name(motion_b)
     synth = opts.synthesis_kwargs() | {"skeleton": skel}
+    spans_a, spans_b = clip_spans(len(motion_a), clips_a), clip_spans(len(motion_b), clips_b)
     out = []
     for i, j in pairs:
-        for p in (synthesize_path(motion_a, i, motion_b, j, source=name_a, target=name_b, **synth),
-                  synthesize_path(motion_b, j, motion_a, i, source=name_b, target=name_a, **synth)):
+        (a0, a1), (b0, b1) = _span_of(spans_a, i), _span_of(spans_b, j)
+        ca, cb = _frames(motion_a, a0, a1), _frames(motion_b, b0, b1)
+        for p, (s0, t0) in (
+                (synthesize_path(ca, i - a0, cb, j - b0, source=name_a, target=name_b, **synth),
+                 (a0, b0)),
+                (synthesize_path(cb, j - b0, ca, i - a0, source=name_b, target=name_a, **synth),
+                 (b0, a0))):
             if p.accepted or include_rejected:
-                out.append(p)
+                out.append(dataclasses.replace(p, i=p.i + s0, j=p.j + t0, i0=p.i0 + s0,
+                                               j0=p.j0 + t0))
     return out
+
+
+def _span_of(spans: list[tuple[int, int]], frame: int) -> tuple[int, int]:
+    return next(s for s in spans if s[0] <= frame < s[1])
+
+
+def _frames(motion: Motion, start: int, stop: int) -> Motion:
+    """Frames [start, stop) of ``motion`` (the motion itself when that is all of it)."""
+    if (start, stop) == (0, len(motion)):
+        return motion
+    labels = None if motion.labels is None else motion.labels[start:stop]
+    return Motion(motion.skeleton, motion.poses[start:stop], motion.root[start:stop], motion.fps,
+                  motion.name, labels)
 
 
 # --------------------------------------------------------------------------- world joints

@@ -277,7 +277,8 @@ def _train_action_model(
     for j in range(i):
         other = actions[j]
         pos_other = pose_frame_positions(other.motion, skel)
-        for path in transition_paths(act.motion, other.motion, options):
+        for path in transition_paths(act.motion, other.motion, options,
+                                     clips_a=act.clip_lengths, clips_b=other.clip_lengths):
             src, dst, i_end, j_end = _path_ends(path, act, other, pos_act, pos_other)
             k = len(path.poses)
             n_synth = k - 2
@@ -360,7 +361,9 @@ def _train_unified(
             pos_a = pose_frame_positions(actions[ia].motion, skel)
             for ib in range(ia + 1, len(actions)):
                 pos_b = pose_frame_positions(actions[ib].motion, skel)
-                for i, j in find_end_points(pos_a, pos_b, **options.end_point_kwargs()):
+                for i, j in find_end_points(pos_a, pos_b, **options.end_point_kwargs(),
+                                            clips_a=actions[ia].clip_lengths,
+                                            clips_b=actions[ib].clip_lengths):
                     found.append((offsets[ia] + int(i), offsets[ib] + int(j)))
         pairs = np.asarray(found, dtype=np.int64).reshape(-1, 2)
         if len(pairs) == 0:

@@ -55,7 +55,9 @@ def test_l1_l3_structure(bank3, actions):
     for i, (model, act) in enumerate(zip(bank3.models, actions)):
         # L2: the paths to every j < i, both directions, recomputed independently
         expected = [
-            (j, p) for j in range(i) for p in transition_paths(act.motion, actions[j].motion)
+            (j, p) for j in range(i) for p in transition_paths(act.motion, actions[j].motion,
+                                                     clips_a=act.clip_lengths,
+                                                     clips_b=actions[j].clip_lengths)
         ]
         recs = [r for r in bank3.paths if r.model == i]
         assert [(r.other_model, r.n_synth) for r in recs] == [(j, p.n_synth) for j, p in expected]
@@ -113,7 +115,9 @@ def test_portals(bank3, actions):
         # the adjacent path pose is the one nearest (in joint positions) to the end frame
         path = next(
             p
-            for p in transition_paths(actions[i].motion, actions[j].motion)
+            for p in transition_paths(actions[i].motion, actions[j].motion,
+                                   clips_a=actions[i].clip_lengths,
+                                   clips_b=actions[j].clip_lengths)
             if (p.source == rec.source and p.i == rec.i and p.j == rec.j)
         )
         dist = np.linalg.norm(
@@ -215,13 +219,15 @@ def test_path_options_are_stored_and_reused(actions):
     options = PathOptions(max_pairs=1)
     bank = build_bank(actions[:2], "independent", path_feature_fn=path_features,
                       gpdm_config=CONFIG, path_options=options)
-    expected = transition_paths(actions[1].motion, actions[0].motion, options)
+    expected = transition_paths(actions[1].motion, actions[0].motion, options,
+                                clips_a=actions[1].clip_lengths, clips_b=actions[0].clip_lengths)
     assert [r.n_synth for r in bank.paths] == [p.n_synth for p in expected]
     assert PathOptions.from_dict(bank.settings["path_options"]) == options
     bigger = add_action(bank, actions[2], path_features)
     new = [r for r in bigger.paths if r.model == 2]
     assert len(new) == sum(
-        len(transition_paths(actions[2].motion, actions[j].motion, options)) for j in range(2))
+        len(transition_paths(actions[2].motion, actions[j].motion, options,
+                             clips_a=actions[2].clip_lengths, clips_b=actions[j].clip_lengths)) for j in range(2))
 
 
 def test_unified_and_topological(actions):

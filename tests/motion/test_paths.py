@@ -145,6 +145,59 @@ def test_clips_from_one_rest_pose_get_an_end_point_beside_it():
     assert find_end_points(a, b, threshold=1.0, max_pairs=None) == [(2, 2)]
 
 
+def _joined(*parts: Motion) -> Motion:
+    m0 = parts[0]
+    return Motion(m0.skeleton, np.concatenate([m.poses for m in parts]),
+                  np.concatenate([m.root for m in parts]), m0.fps, m0.name)
+
+
+def _frames_of(m: Motion, a: int, b: int) -> Motion:
+    return Motion(m.skeleton, m.poses[a:b], m.root[a:b], m.fps, m.name)
+
+
+def test_end_points_of_an_action_of_several_clips_are_those_of_each_clip(clips):
+    """An action trained from two takes: its end points are each take's own, as if the takes
+    were two actions' clips, at the frames of the joined motion; none sits at the jump
+    between the takes or lets a pair of the other take suppress it."""
+    w, jog = clips["walk"], clips["jog"]
+    t1, t2 = _frames_of(w, 0, 40), _frames_of(clips["walk2"], 25, 75)
+    joined = _joined(t1, t2)
+    pos = lambda m: pose_frame_positions(m, w.skeleton)
+    thr = 0.5
+    got = find_end_points(pos(joined), pos(jog), threshold=thr, max_pairs=None,
+                          clips_a=(40, 50))
+    want = sorted([(i, j) for i, j in find_end_points(pos(t1), pos(jog), threshold=thr,
+                                                      max_pairs=None)]
+                  + [(i + 40, j) for i, j in find_end_points(pos(t2), pos(jog), threshold=thr,
+                                                             max_pairs=None)])
+    assert got and sorted(got) == want
+    assert all(not (38 <= i < 42) for i, _ in got)    # 2 frames from either side of the jump
+    with pytest.raises(ValueError, match="do not split"):
+        find_end_points(pos(joined), pos(jog), clips_a=(40, 40))
+
+
+def test_paths_of_an_action_of_several_clips_stay_inside_their_clips(clips):
+    """A path to or from the second take is the path of that take alone, at the joined
+    motion's frames: its P1 bounds (y_max, theta''_max) see no jump between the takes."""
+    w, jog = clips["walk"], clips["jog"]
+    t1, t2 = _frames_of(w, 0, 40), _frames_of(clips["walk2"], 25, 75)
+    opts = PathOptions(threshold=0.5, max_pairs=None)
+    joined = transition_paths(_joined(t1, t2), jog, opts, include_rejected=True,
+                              clips_a=(40, 50))
+    by_key = {(p.source, p.i0, p.j0): p for p in joined}
+    alone = transition_paths(t2, jog, opts, include_rejected=True)
+    assert alone and len(joined) > len(alone)
+    walk_name = alone[0].source
+    for p in alone:
+        forward = p.source == walk_name  # take -> jog: the take's frames are i, i0
+        di, dj = (40, 0) if forward else (0, 40)
+        q = by_key[(p.source, p.i0 + di, p.j0 + dj)]
+        assert (q.i, q.j) == (p.i + di, p.j + dj)
+        assert q.n_synth == p.n_synth and q.accepted == p.accepted
+        assert q.y_max == pytest.approx(p.y_max) and q.theta2_max == pytest.approx(p.theta2_max)
+        np.testing.assert_allclose(q.poses, p.poses, atol=1e-12)
+
+
 # ------------------------------------------------------------------------------- synthesis
 def _check_path(p: TransitionPath, a: Motion, b: Motion) -> None:
     """Invariants of every path: its ends are the end frames, its junction theta''."""
