@@ -364,9 +364,8 @@ def find_end_points(
     # or end in a shared rest pose, whose pairs at the clips' ends would otherwise suppress
     # every pair within the radius of them and leave two such actions without any end point
     peak = np.zeros(dist.shape, dtype=bool)
-    block = np.full(dist.shape, -1, dtype=np.int64)
-    for ka, (a0, a1) in enumerate(spans_a):
-        for kb, (b0, b1) in enumerate(spans_b):
+    for a0, a1 in spans_a:
+        for b0, b1 in spans_b:
             if min(a1 - a0, b1 - b0) < 2 * _MARGIN + 1:
                 continue  # a clip too short to hold an end point
             sim = -dist[a0:a1, b0:b1]
@@ -374,18 +373,18 @@ def find_end_points(
             sim[:, :_MARGIN] = sim[:, -_MARGIN:] = -np.inf
             peak[a0:a1, b0:b1] = (sim >= maximum_filter(sim, size=2 * radius + 1, mode="nearest")
                                   ) & np.isfinite(sim)
-            block[a0:a1, b0:b1] = ka * len(spans_b) + kb
     peak &= dist <= threshold
     cand = np.argwhere(peak)
     cand = cand[np.argsort(dist[cand[:, 0], cand[:, 1]], kind="stable")]
-    kept: list[tuple[int, int]] = []
-    for i, j in cand:  # greedy suppression of plateau ties (a handful of candidates)
-        if all(max(abs(i - p), abs(j - q)) > radius or block[i, j] != block[p, q]
-               for p, q in kept):
-            kept.append((int(i), int(j)))
+    # the clip pair of each candidate: suppression acts within one clip pair only
+    pair = _clip_of(spans_a, cand[:, 0]) * len(spans_b) + _clip_of(spans_b, cand[:, 1])
+    kept: list[tuple[int, int, int]] = []
+    for (i, j), k in zip(cand, pair):  # greedy suppression of plateau ties (a handful)
+        if all(k != kk or max(abs(i - p), abs(j - q)) > radius for p, q, kk in kept):
+            kept.append((int(i), int(j), int(k)))
             if max_pairs is not None and len(kept) >= max_pairs:
                 break
-    return kept
+    return [(i, j) for i, j, _ in kept]
 
 
 def clip_spans(n: int, clips: Sequence[int] | None) -> list[tuple[int, int]]:
@@ -398,6 +397,11 @@ def clip_spans(n: int, clips: Sequence[int] | None) -> list[tuple[int, int]]:
         raise ValueError(f"clip lengths {lengths} do not split a motion of {n} frames")
     stops = np.cumsum(lengths)
     return [(int(b - c), int(b)) for b, c in zip(stops, lengths)]
+
+
+def _clip_of(spans: list[tuple[int, int]], frames: np.ndarray) -> np.ndarray:
+    """The index of the clip (of ``clip_spans``) that holds each frame."""
+    return np.searchsorted([b for _, b in spans], np.asarray(frames), side="right")
 
 
 def _clip_steps(y: np.ndarray, spans: list[tuple[int, int]]) -> np.ndarray:
@@ -657,8 +661,8 @@ def transition_paths(
     spans_a, spans_b = clip_spans(len(motion_a), clips_a), clip_spans(len(motion_b), clips_b)
     out = []
     for i, j in pairs:
-        (a0, a1), (b0, b1) = _span_of(spans_a, i), _span_of(spans_b, j)
-        ca, cb = _frames(motion_a, a0, a1), _frames(motion_b, b0, b1)
+        (a0, a1), (b0, b1) = spans_a[int(_clip_of(spans_a, i))], spans_b[int(_clip_of(spans_b, j))]
+        ca, cb = motion_a.slice(a0, a1), motion_b.slice(b0, b1)
         for p, (s0, t0) in (
                 (synthesize_path(ca, i - a0, cb, j - b0, source=name_a, target=name_b, **synth),
                  (a0, b0)),
@@ -668,19 +672,6 @@ def transition_paths(
                 out.append(dataclasses.replace(p, i=p.i + s0, j=p.j + t0, i0=p.i0 + s0,
                                                j0=p.j0 + t0))
     return out
-
-
-def _span_of(spans: list[tuple[int, int]], frame: int) -> tuple[int, int]:
-    return next(s for s in spans if s[0] <= frame < s[1])
-
-
-def _frames(motion: Motion, start: int, stop: int) -> Motion:
-    """Frames [start, stop) of ``motion`` (the motion itself when that is all of it)."""
-    if (start, stop) == (0, len(motion)):
-        return motion
-    labels = None if motion.labels is None else motion.labels[start:stop]
-    return Motion(motion.skeleton, motion.poses[start:stop], motion.root[start:stop], motion.fps,
-                  motion.name, labels)
 
 
 # --------------------------------------------------------------------------- world joints

@@ -147,12 +147,9 @@ def test_clips_from_one_rest_pose_get_an_end_point_beside_it():
 
 def _joined(*parts: Motion) -> Motion:
     m0 = parts[0]
+    labels = [lab for m in parts for lab in m.labels] if all(m.labels for m in parts) else None
     return Motion(m0.skeleton, np.concatenate([m.poses for m in parts]),
-                  np.concatenate([m.root for m in parts]), m0.fps, m0.name)
-
-
-def _frames_of(m: Motion, a: int, b: int) -> Motion:
-    return Motion(m.skeleton, m.poses[a:b], m.root[a:b], m.fps, m.name)
+                  np.concatenate([m.root for m in parts]), m0.fps, m0.name, labels)
 
 
 def test_end_points_of_an_action_of_several_clips_are_those_of_each_clip(clips):
@@ -160,7 +157,7 @@ def test_end_points_of_an_action_of_several_clips_are_those_of_each_clip(clips):
     were two actions' clips, at the frames of the joined motion; none sits at the jump
     between the takes or lets a pair of the other take suppress it."""
     w, jog = clips["walk"], clips["jog"]
-    t1, t2 = _frames_of(w, 0, 40), _frames_of(clips["walk2"], 25, 75)
+    t1, t2 = w.slice(0, 40), clips["walk2"].slice(25, 75)
     joined = _joined(t1, t2)
     pos = lambda m: pose_frame_positions(m, w.skeleton)
     thr = 0.5
@@ -180,7 +177,7 @@ def test_paths_of_an_action_of_several_clips_stay_inside_their_clips(clips):
     """A path to or from the second take is the path of that take alone, at the joined
     motion's frames: its P1 bounds (y_max, theta''_max) see no jump between the takes."""
     w, jog = clips["walk"], clips["jog"]
-    t1, t2 = _frames_of(w, 0, 40), _frames_of(clips["walk2"], 25, 75)
+    t1, t2 = w.slice(0, 40), clips["walk2"].slice(25, 75)
     opts = PathOptions(threshold=0.5, max_pairs=None)
     joined = transition_paths(_joined(t1, t2), jog, opts, include_rejected=True,
                               clips_a=(40, 50))
