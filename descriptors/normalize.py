@@ -23,8 +23,20 @@ NOTES.md "Likelihood of a particle" asks to **decide** the normalization:
    only (a frame is not its own neighbour); exact duplicates are skipped; with more than
    ``max_frames`` training frames a seeded subsample sets the scale.
 
-``transform(F) = (F - mean) / (std * g)``; ``inverse_transform`` undoes it. The fitted
-state is JSON-able (``to_dict`` / ``from_dict``) and is stored with the model bank.
+3. optionally (``pose_weight`` alpha > 0; 0, the paper's plain distance, by default), a
+   **pose block**: K more values per frame, ``Z @ W``, the ridge regression of the training
+   frames' root-relative joint positions (``fit(..., targets=)``) on their standardized
+   features Z. Eq. 1's squared distance then adds, to the plain one, a distance between the
+   poses the two features predict, weighed so that over pairs of training frames its median
+   is alpha times the plain distance's median. The plain distance weighs every bin alike,
+   and the trunk's many bins change with the hull's carving and a subject's girth as much as
+   the arms' few bins change with the pose; the regression weighs bins by what they say
+   about the pose. It is linear, fitted on the bank's own frames, and learned once per bank
+   (``add_action`` keeps it). The ridge is ``pose_ridge`` times the mean eigenvalue of Z'Z.
+
+``transform(F) = [Z, Z @ W] / g`` with ``Z = (F - mean) / std`` (no W: ``Z / g``);
+``inverse_transform`` undoes it. The fitted state is JSON-able (``to_dict`` / ``from_dict``)
+and is stored with the model bank.
 """
 
 from __future__ import annotations
@@ -32,6 +44,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
+from scipy.spatial.distance import pdist
 
 # counts (0) and mean distances (1) of the 16 x 36 volume descriptor (descriptors/volume.py
 # re-exports FeatureNormalizer, so this module does not import it back)
@@ -70,6 +84,10 @@ class FeatureNormalizer:
         frames.
     max_frames : at most this many frames (seeded subsample) set the global scale.
     seed : seed of that subsample.
+    pose_weight : alpha of the pose block (module docstring, 3); 0: no block.
+    pose_ridge : the pose regression's ridge, relative to the mean eigenvalue of Z'Z.
+    pose_within : the caller fits the regression within each action (``fit``'s
+        ``target_groups``).
     """
 
     floor_frac: float = 1.0
@@ -79,6 +97,10 @@ class FeatureNormalizer:
     mean: np.ndarray | None = field(default=None, repr=False)
     std: np.ndarray | None = field(default=None, repr=False)
     scale: float = 1.0
+    pose_weight: float = 0.0
+    pose_ridge: float = 0.005
+    pose_within: bool = True
+    pose_map: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def fitted(self) -> bool:
@@ -86,14 +108,30 @@ class FeatureNormalizer:
 
     @property
     def dim(self) -> int:
+        """D, the raw features' dimension."""
         self._check_fitted()
         return int(self.mean.shape[0])
 
-    def fit(self, F: np.ndarray, groups: np.ndarray | None = None) -> FeatureNormalizer:
+    @property
+    def out_dim(self) -> int:
+        """The normalized features' dimension: D, plus K with a pose block."""
+        return self.dim + (0 if self.pose_map is None else int(self.pose_map.shape[1]))
+
+    def fit(self, F: np.ndarray, groups: np.ndarray | None = None,
+            targets: np.ndarray | None = None,
+            target_groups: np.ndarray | None = None) -> FeatureNormalizer:
         """Fit on training features F (T, D), T >= 2; returns self.
 
         ``groups`` : optional (D,) integer labels; the std floor is computed per group.
+        ``targets`` : (T, K) what the pose block predicts (each frame's root-relative joint
+        positions); needed when ``pose_weight > 0``, ignored otherwise.
+        ``target_groups`` : optional (T,) labels (each frame's action): the regression then
+        learns from the variation within each group only (features and targets centred per
+        group), so that what tells groups apart (in a bank of several subjects, often who
+        performs the action) cannot stand in for the pose.
         """
+        if self.pose_weight < 0 or not np.isfinite(self.pose_weight):
+            raise ValueError(f"FeatureNormalizer: pose_weight must be >= 0, got {self.pose_weight}")
         F = np.asarray(F, dtype=np.float64)
         if F.ndim != 2 or len(F) < 2:
             raise ValueError(f"FeatureNormalizer.fit: need (T >= 2, D) features, got {F.shape}")
@@ -113,16 +151,54 @@ class FeatureNormalizer:
             if pos.size:
                 floor[sel] = max(1e-12, self.floor_frac * float(np.median(pos)))
         self.mean, self.std, self.scale = mean, np.maximum(std, floor), 1.0
-
+        self.pose_map = None
         Z = (F - mean) / self.std
+        rows = np.arange(len(Z))
         if len(Z) > self.max_frames:
-            rows = np.random.default_rng(self.seed).choice(len(Z), self.max_frames, replace=False)
-            Z = Z[np.sort(rows)]
+            rows = np.sort(np.random.default_rng(self.seed).choice(len(Z), self.max_frames,
+                                                                   replace=False))
+        if self.pose_weight > 0:
+            self.pose_map = self._pose_map(Z, targets, rows, target_groups)
+            Z = np.concatenate([Z, Z @ self.pose_map], axis=1)
+        self.scale = self._nn_scale(Z[rows])
+        return self
+
+    def _nn_scale(self, Z: np.ndarray) -> float:
+        """Step 2: the global scale that puts the median nearest-neighbour distance at target."""
         nn = nn_sq_distances(Z)
         nn = nn[np.isfinite(nn)]
         med = float(np.median(nn)) if nn.size else 0.0
-        self.scale = float(np.sqrt(med / self.target_nn_sq)) if med > 0 else 1.0
-        return self
+        return float(np.sqrt(med / self.target_nn_sq)) if med > 0 else 1.0
+
+    def _pose_map(self, Z: np.ndarray, targets: np.ndarray | None, rows: np.ndarray,
+                  target_groups: np.ndarray | None = None) -> np.ndarray:
+        """Step 3: (D, K) ridge map from Z to the centred targets, weighed by alpha."""
+        if targets is None:
+            raise ValueError("FeatureNormalizer.fit: pose_weight > 0 needs the training "
+                             "frames' targets (their joint positions)")
+        Y = np.asarray(targets, dtype=np.float64)
+        if Y.ndim != 2 or len(Y) != len(Z) or not np.all(np.isfinite(Y)):
+            raise ValueError(f"FeatureNormalizer.fit: targets must be finite ({len(Z)}, K), "
+                             f"got {Y.shape}")
+        Zc, Yc = Z, Y - Y.mean(axis=0)      # Z is centred: its columns have mean 0
+        if target_groups is not None:
+            lab = np.asarray(target_groups)
+            if lab.shape != (len(Z),):
+                raise ValueError(f"FeatureNormalizer.fit: target_groups must be ({len(Z)},), "
+                                 f"got {lab.shape}")
+            onehot = np.eye(len(np.unique(lab)))[np.unique(lab, return_inverse=True)[1]]
+            means = onehot / onehot.sum(axis=0)         # (T, G): each group's mean as a map
+            Zc, Yc = Z - onehot @ (means.T @ Z), Y - onehot @ (means.T @ Y)
+        gram = Zc.T @ Zc
+        lam = self.pose_ridge * float(np.trace(gram)) / len(gram)
+        gram[np.diag_indices_from(gram)] += max(lam, 1e-12)
+        W = scipy.linalg.solve(gram, Zc.T @ Yc, assume_a="pos")
+        # alpha: the block's median squared distance over training pairs against the plain one
+        sub = rows[:: max(1, len(rows) // 1000)]
+        plain, block = _pair_sq_median(Z[sub]), _pair_sq_median(Z[sub] @ W)
+        if not (plain > 0 and block > 0):
+            return W * 0.0
+        return W * np.sqrt(self.pose_weight * plain / block)
 
     def _check_fitted(self) -> None:
         if self.mean is None:
@@ -137,14 +213,22 @@ class FeatureNormalizer:
         return F
 
     def transform(self, F: np.ndarray) -> np.ndarray:
-        """(..., D) raw features -> normalized features."""
+        """(..., D) raw features -> (..., out_dim) normalized features."""
         F = self._check_dim(F, "transform")
-        return (F - self.mean) / (self.std * self.scale)
+        if self.pose_map is None:
+            return (F - self.mean) / (self.std * self.scale)
+        Z = (F - self.mean) / self.std
+        return np.concatenate([Z, Z @ self.pose_map], axis=-1) / self.scale
 
     def inverse_transform(self, Z: np.ndarray) -> np.ndarray:
-        """(..., D) normalized features -> raw features."""
-        Z = self._check_dim(Z, "inverse_transform")
-        return Z * (self.std * self.scale) + self.mean
+        """(..., out_dim) normalized features -> (..., D) raw features (the pose block, a
+        function of the rest, is dropped)."""
+        self._check_fitted()
+        Z = np.asarray(Z, dtype=np.float64)
+        if Z.shape[-1] != self.out_dim:
+            raise ValueError(f"FeatureNormalizer.inverse_transform: features have "
+                             f"{Z.shape[-1]} dimensions, the normalizer gives {self.out_dim}")
+        return Z[..., : self.dim] * (self.std * self.scale) + self.mean
 
     def to_dict(self) -> dict:
         """JSON-able state (lists and floats)."""
@@ -158,20 +242,39 @@ class FeatureNormalizer:
             "mean": self.mean.tolist(),
             "std": self.std.tolist(),
             "scale": self.scale,
+            "pose_weight": self.pose_weight,
+            "pose_ridge": self.pose_ridge,
+            "pose_within": self.pose_within,
+            "pose_map": None if self.pose_map is None else self.pose_map.tolist(),
         }
 
     @classmethod
     def from_dict(cls, d: dict, expected_dim: int | None = None) -> FeatureNormalizer:
         """Rebuild from ``to_dict``; ``expected_dim`` checks the feature dimension."""
         try:
-            norm = cls(float(d["floor_frac"]), float(d["target_nn_sq"]), int(d["max_frames"]),
-                       int(d["seed"]), np.asarray(d["mean"], dtype=np.float64),
-                       np.asarray(d["std"], dtype=np.float64), float(d["scale"]))
+            norm = cls(floor_frac=float(d["floor_frac"]), target_nn_sq=float(d["target_nn_sq"]),
+                       max_frames=int(d["max_frames"]), seed=int(d["seed"]),
+                       mean=np.asarray(d["mean"], dtype=np.float64),
+                       std=np.asarray(d["std"], dtype=np.float64), scale=float(d["scale"]),
+                       # banks saved before the pose block have none
+                       pose_weight=float(d.get("pose_weight", 0.0)),
+                       pose_ridge=float(d.get("pose_ridge", 0.005)),
+                       pose_within=bool(d.get("pose_within", True)))
+            if d.get("pose_map") is not None:
+                norm.pose_map = np.asarray(d["pose_map"], dtype=np.float64)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"FeatureNormalizer.from_dict: malformed state ({exc!r})") from exc
         if norm.mean.ndim != 1 or norm.std.shape != norm.mean.shape or np.any(norm.std <= 0):
             raise ValueError("FeatureNormalizer.from_dict: mean/std must be equal-length, std > 0")
+        if norm.pose_map is not None and (norm.pose_map.ndim != 2
+                                          or len(norm.pose_map) != len(norm.mean)):
+            raise ValueError("FeatureNormalizer.from_dict: pose_map must be (D, K)")
         if expected_dim is not None and norm.mean.shape[0] != expected_dim:
             raise ValueError(f"FeatureNormalizer.from_dict: stored for {norm.mean.shape[0]}-D "
                              f"features, the model expects {expected_dim}")
         return norm
+
+
+def _pair_sq_median(X: np.ndarray) -> float:
+    """Median squared Euclidean distance over the distinct pairs of rows of X."""
+    return float(np.median(pdist(X, "sqeuclidean"))) if len(X) > 1 else 0.0

@@ -121,6 +121,15 @@ def natural(text: str) -> int:
 _TRACKER_FLAGS = {"n_particles": "--particles", "heading": "--heading"}
 
 
+@_typed((int, float))
+def nonneg_float(text: str) -> float:
+    """A finite number >= 0."""
+    value = _float(text)
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
 @_typed((str,))
 def tracker_setting(text: str) -> tuple[str, object]:
     """``KEY=VALUE``: one ``tracker.TrackerConfig`` field, its value read as the field's type
@@ -156,10 +165,7 @@ def tracker_setting(text: str) -> tuple[str, object]:
 @_typed((int, float))
 def positive_float(text: str) -> float:
     """A finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    value = _float(text)
     if not 0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
     return value
@@ -174,6 +180,13 @@ def int_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(f"{bad[0] if bad else text!r} is not a number "
                                          f"(give numbers separated by commas, e.g. 2,4)")
     return [int(p) for p in parts]
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
 
 
 def _int(text: str) -> int:
@@ -479,6 +492,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add the --action(s) to the existing bank --out (trains only them)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing bank --out")
     _volume_norm(p)
+    p.add_argument("--pose-weight", type=nonneg_float, default=None, metavar="ALPHA",
+                   help="weight of the pose block in Eq. 1's feature distance: the joint "
+                        "positions that a ridge regression on the training frames reads off "
+                        "the features, at ALPHA times the plain distance's median (default 0, "
+                        "none: the paper's plain distance; with --add: the bank's)")
     p.add_argument("--iters", type=positive_int, default=None,
                    help="L-BFGS iterations per model (default: GPDMConfig's)")
     _recon_args(p)

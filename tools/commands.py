@@ -176,7 +176,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     bank = pipeline.train(actions, args.out, kind=args.kind, feature=args.feature,
                           recon=_recon_settings(args), add=args.add, iters=args.iters,
                           seed=args.seed, rrd=args.rrd, volume_norm=args.volume_norm,
-                          overwrite=args.overwrite, camera=args.camera)
+                          overwrite=args.overwrite, camera=args.camera,
+                          pose_weight=args.pose_weight)
     log.info("wrote bank %s: %s, %s, actions %s", args.out, bank.kind, bank.feature_type,
              list(bank.actions))
     if args.rrd:

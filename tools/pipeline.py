@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from hulltrack.descriptors.normalize import FeatureNormalizer
 from hulltrack.descriptors.shape_context import Codebook
 from hulltrack.descriptors.volume import DEFAULT_VOLUME_NORM, SCALE_RULES, VOLUME_NORMS
 from hulltrack.motion import registry
@@ -398,13 +399,15 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
           feature: str = "volume", recon: ReconSettings = DEFAULT_RECON, add: bool = False,
           iters: int | None = None, seed: int = 0, rrd: Path | None = None,
           progress: bool = True, camera: str | None = None, volume_norm: str = DEFAULT_VOLUME_NORM,
-          overwrite: bool = False):
+          overwrite: bool = False, pose_weight: float | None = None):
     """Train (or extend, ``add``) a model bank from training captures per action (Sec. 4.4).
 
     ``out`` is locked for the whole run (``tools.io.lock.bank_lock``): a second writer of the
     same bank is told at once (``LockedError``). A bank already at ``out`` is extended with
     ``add``, replaced with ``overwrite``, and otherwise an ``OutputExistsError`` (before any
     work). Temp files of a killed writer beside and in ``out`` are swept first.
+    ``pose_weight``: the pose block of the bank's Eq. 1 normalization
+    (``descriptors.normalize``; None: 0 for a new bank, the bank's own with ``add``).
     """
     out = Path(out)
     if kind not in registry.BANK_KINDS:
@@ -419,12 +422,13 @@ def train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str = "
             raise OutputExistsError(f"{out}: {what} is there already; pass --add to add "
                                     "actions to it or --overwrite to replace it")
         return _train(actions, out, kind, feature, recon, add, iters, seed, rrd, progress,
-                      camera, volume_norm)
+                      camera, volume_norm, pose_weight)
 
 
 def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, feature: str,
            recon: ReconSettings, add: bool, iters: int | None, seed: int, rrd: Path | None,
-           progress: bool, camera: str | None, volume_norm: str):
+           progress: bool, camera: str | None, volume_norm: str,
+           pose_weight: float | None = None):
     """The body of ``train`` (the bank locked).
 
     The bank's settings remember each action's captures, the reconstruction settings and the
@@ -449,6 +453,9 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
             raise UserError(f"{out}: the bank's camera is {bank.settings['camera']!r}, not "
                              f"{camera!r}")
         camera = bank.settings.get("camera", camera)
+        if pose_weight is not None and pose_weight != bank.normalizer.pose_weight:
+            raise UserError(f"{out}: the bank's pose weight is {bank.normalizer.pose_weight:g}, "
+                            f"not {pose_weight:g} (--add keeps the bank's normalization)")
         volume_norm = bank_volume_norm(bank)
         clash = sorted(set(actions) & set(bank.actions))
         if clash:
@@ -484,7 +491,8 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
         bank = build_bank(data, kind=kind, feature_type=feature, path_feature_fn=fn,
                           gpdm_config=config,
                           codebook=codebook.to_dict() if codebook is not None else None,
-                          progress=factory)
+                          progress=factory,
+                          normalizer=FeatureNormalizer(pose_weight=pose_weight or 0.0))
         bank.settings["captures"] = {n: _capture_list(p) for n, p in actions.items()}
         bank.settings["recon"] = asdict(recon)
         bank.settings["camera"] = next(iter(loaded.values())).camera.name

@@ -46,5 +46,6 @@ class BankLike(Protocol):
     kind: str
     actions: list[str]
     models: Sequence[ActionModelLike]
+    raw_feature_dim: int  # a frame's features before ``normalize`` (which may add values)
 
     def normalize(self, features_raw: np.ndarray) -> np.ndarray: ...

@@ -124,7 +124,7 @@ class MultiModelFilter:
         self.models, self.M, self.d = self.ssm.models, self.ssm.M, self.ssm.d
         self.feature_dim = self.ssm.feature_dim
         self.P = self.config.n_particles
-        self.heading = (HeadingSearch(bank.normalize, self.feature_dim,
+        self.heading = (HeadingSearch(bank.normalize, bank.raw_feature_dim,
                                       self.config.heading_window, self.config.heading_jump,
                                       w_v=self.config.eq1_weights[0],
                                       w_o=self.config.eq1_weights[1])
@@ -321,16 +321,19 @@ def track(
     if oracle is not None and len(oracle) != len(F):
         raise ValueError(f"oracle has {len(oracle)} frames, the features {len(F)}")
     flt = MultiModelFilter(bank, method, config, seed, oracle=oracle)
+    if F.shape[1] != bank.raw_feature_dim:
+        raise ValueError(f"features have {F.shape[1]} values per frame, the bank was trained "
+                         f"on {bank.raw_feature_dim}")
     ok = np.array([observation_ok(row) for row in F])
     Fn = None  # with a tracked heading only the turned candidates are normalized, per frame
     if flt.heading is None:
-        Fn = np.zeros_like(F)
+        Fn = np.zeros((len(F), flt.feature_dim))
         if ok.any():
-            Fn[ok] = np.asarray(bank.normalize(F[ok]), dtype=np.float64)
-    width = F.shape[1] if Fn is None else Fn.shape[1]
-    if width != flt.feature_dim:
-        raise ValueError(f"features have {width} values per frame after normalization, the "
-                         f"bank's models predict {flt.feature_dim}")
+            Fok = np.asarray(bank.normalize(F[ok]), dtype=np.float64)
+            if Fok.shape[1] != flt.feature_dim:
+                raise ValueError(f"features have {Fok.shape[1]} values per frame after "
+                                 f"normalization, the bank's models predict {flt.feature_dim}")
+            Fn[ok] = Fok
     T = len(F)
     kept = [EstimateCollector(T, flt.M, flt.d)]
     if keep_particles:

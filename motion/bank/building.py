@@ -88,6 +88,7 @@ def build_bank(
     *,
     path_options: PathOptions | None = None,
     pair_weight: float | None = None,
+    normalizer: FeatureNormalizer | None = None,
 ) -> ModelBank:
     """Train a model bank (Sec. 4.4 L1-L3 for ``independent``; M1 / M2 baselines).
 
@@ -111,6 +112,9 @@ def build_bank(
     pair_weight : float, optional
         Weight of the topological pair term (overrides ``gpdm_config.pair_weight``); by
         default ``default_pair_weight`` of the training poses.
+    normalizer : FeatureNormalizer, optional
+        The Eq. 1 normalization's settings (fitted here, on the actions' real frames; its
+        pose block on their joint positions). Defaults to ``FeatureNormalizer()``.
     """
     if kind not in BANK_KINDS:
         raise ValueError(f"unknown bank kind {kind!r}; expected one of {BANK_KINDS}")
@@ -126,7 +130,15 @@ def build_bank(
     groups = (
         VOLUME_GROUPS if feature_type == "volume" and raw.shape[1] == len(VOLUME_GROUPS) else None
     )
-    normalizer = FeatureNormalizer().fit(raw, groups)
+    normalizer = dataclasses.replace(normalizer if normalizer is not None
+                                     else FeatureNormalizer())
+    targets = labels = None
+    if normalizer.pose_weight > 0:
+        targets = np.concatenate([pose_frame_positions(a.motion).reshape(len(a.motion), -1)
+                                  for a in actions])
+        labels = np.repeat(np.arange(len(actions)), [len(a.motion) for a in actions])
+    normalizer.fit(raw, groups, targets=targets,
+                   target_groups=labels if normalizer.pose_within else None)
     settings = {
         "gpdm": config.to_dict(),
         "path_options": options.to_dict(),

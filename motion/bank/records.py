@@ -236,10 +236,16 @@ class ModelBank:
                 f"unknown feature type {self.feature_type!r}; expected one of {FEATURE_TYPES}"
             )
 
+    @property
+    def raw_feature_dim(self) -> int:
+        """A frame's feature values before ``normalize`` (which may add a pose block)."""
+        return self.normalizer.dim
+
     def normalize(self, features_raw: np.ndarray) -> np.ndarray:
         """Raw features (..., F) -> the normalized features the models were trained on."""
         f = np.asarray(features_raw, dtype=np.float64)
-        return np.asarray(self.normalizer.transform(f.reshape(-1, f.shape[-1]))).reshape(f.shape)
+        z = np.asarray(self.normalizer.transform(f.reshape(-1, f.shape[-1])))
+        return z.reshape(*f.shape[:-1], z.shape[-1])
 
     def model_index(self, action: str) -> int:
         """Index of the model of ``action`` (independent) or 0 (unified / topological)."""

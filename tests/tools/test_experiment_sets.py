@@ -132,6 +132,16 @@ def test_track_seeds_default_to_one_and_are_read():
     assert spec.quick_settings.track_seeds == 3 and spec.settings.track_seeds == 1
 
 
+def test_pose_weight_defaults_to_none_and_is_read():
+    assert parse_spec(SMALL, "small.toml").settings.pose_weight == 0.0
+    spec = parse_spec(SMALL.replace("particles = 4", "particles = 4\npose_weight = 1"),
+                      "small.toml")
+    assert spec.quick_settings.pose_weight == 1.0 and spec.settings.pose_weight == 0.0
+    with pytest.raises(ValueError, match="pose_weight"):
+        parse_spec(SMALL.replace("particles = 4", "particles = 4\npose_weight = -1"),
+                   "small.toml")
+
+
 def test_small_file_reads_as_written():
     spec = parse_spec(SMALL, "small.toml")
     assert spec.settings.size == (64, 48) and spec.settings.iters is None

@@ -302,6 +302,33 @@ def test_a_shape_context_bank_learns_the_view_that_tells_its_poses_apart(studio,
                  "--feature", "shape-context", "--iters", "5", "--camera", "cam1", "-q"]) == 2
 
 
+def test_a_bank_with_a_pose_block_trains_tracks_and_keeps_it_on_add(studio, tmp_path):
+    """``train --pose-weight``: the models learn the volume descriptor and the pose block, the
+    bank file keeps the block, tracking reads it, and ``--add`` keeps it (another weight is a
+    one-line input error)."""
+    from hulltrack.tools.io.bank_file import load_bank
+
+    bank = tmp_path / "posed"
+    assert main(["train", "--action", f"walk={studio / 'walk'}", "--action",
+                 f"jog={studio / 'jog'}", "--out", str(bank), "--iters", "5",
+                 "--pose-weight", "1", "-q"]) == 0
+    loaded = load_bank(bank)
+    norm = loaded.normalizer
+    assert norm.pose_weight == 1.0 and norm.pose_map.shape == (1152, 51)
+    assert {m.gpdm.feature_dim for m in loaded.models} == {1152 + 51}
+    track = tmp_path / "t.npz"
+    assert main(["track", str(studio / "test"), "--bank", str(bank), "--particles", "50",
+                 "--out", str(track), "-q"]) == 0
+    assert np.all(np.isfinite(load_track(track).poses))
+    assert main(["train", "--add", "--action", f"jog2={studio / 'jog'}", "--out", str(bank),
+                 "--iters", "5", "--pose-weight", "0.5", "-q"]) == 2
+    assert main(["train", "--add", "--action", f"jog2={studio / 'jog'}", "--out", str(bank),
+                 "--iters", "5", "-q"]) == 0
+    grown = load_bank(bank)
+    np.testing.assert_array_equal(grown.normalizer.pose_map, norm.pose_map)
+    assert grown.models[-1].gpdm.feature_dim == 1152 + 51
+
+
 def test_train_names_the_actions_no_transition_path_joins():
     import dataclasses
 

@@ -86,7 +86,7 @@ def fake_bank(kind="independent", portals=True, seed=0, F=12):
         m.sample_action = np.array(["walk"] * (N_FAKE // 2) + ["jog"] * (N_FAKE // 2))
         m.portal_target_model = np.full(N_FAKE, -1)
         models = [m]
-    return SimpleNamespace(kind=kind, actions=names, models=models,
+    return SimpleNamespace(kind=kind, actions=names, models=models, raw_feature_dim=F,
                            normalize=lambda f: 2.0 * np.asarray(f))
 
 

@@ -154,8 +154,12 @@ def test_method_bank_mismatch_and_bad_input(fake):
         track(fake_bank("unified"), F, "M5")
     with pytest.raises(ValueError, match="method"):
         track(bank, F, "M9")
-    with pytest.raises(ValueError, match="predict 12"):
+    with pytest.raises(ValueError, match="trained on 12"):
         track(bank, F[:, :5], "M5")
+    # a normalization that gives other values than the models predict is the bank's fault
+    odd = type(bank)(**{**vars(bank), "normalize": lambda f: np.asarray(f)[..., :7]})
+    with pytest.raises(ValueError, match="after normalization.*predict 12"):
+        track(odd, F, "M5")
 
 
 def test_progress_and_collectors_see_every_frame(fake):

@@ -181,7 +181,7 @@ def _train(ctx: _Ctx, captures: dict[str, list[Path]], out: Path, kind: str,
         wall, cpu = time.perf_counter(), time.process_time()
         bank = train(captures, out, kind=kind, feature=feature, recon=ctx.recon,
                      iters=ctx.settings.iters, seed=ctx.settings.seed, progress=ctx.progress,
-                     overwrite=True)
+                     overwrite=True, pose_weight=ctx.settings.pose_weight)
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
     stopped: dict[str, int] = {}
     for m in bank.models:

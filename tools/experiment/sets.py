@@ -146,6 +146,7 @@ class Settings:
     transition_frames: int = 15
     seed: int = 0
     track_seeds: int = 1  # every sequence is tracked with seeds seed .. seed + track_seeds - 1
+    pose_weight: float = 0.0  # the banks' pose block (descriptors.normalize); 0: none
 
 
 @dataclass(frozen=True)
@@ -368,7 +369,8 @@ class _Reader:
         return tuple(self.string(v, f"{key}[{i}]") for i, v in enumerate(self.array(obj, key)))
 
 
-_SETTINGS = ("size", "particles", "iters", "features", "transition_frames", "seed", "track_seeds")
+_SETTINGS = ("size", "particles", "iters", "features", "transition_frames", "seed", "track_seeds",
+             "pose_weight")
 _QUICK = ("train_clips", "train_frames", "t1_frames", "t2_sequences", "t2_clips", "t2_frames",
           "suffix")
 _QUICK_EXTRA = ("settings", "sets", "set")
@@ -401,7 +403,9 @@ def _settings(r: _Reader, t: dict, key: str) -> Settings:
         transition_frames=r.integer(t["transition_frames"], f"{key}.transition_frames", 1),
         seed=r.integer(t["seed"], f"{key}.seed"),
         track_seeds=(r.integer(t["track_seeds"], f"{key}.track_seeds", 1) if "track_seeds" in t
-                     else 1))
+                     else 1),
+        pose_weight=(r.number(t["pose_weight"], f"{key}.pose_weight") if t.get("pose_weight")
+                     not in (None, 0) else 0.0))
 
 
 def _window(r: _Reader, obj: Any, key: str) -> tuple[int, int]:
