@@ -32,7 +32,8 @@ NOTES.md "Likelihood of a particle" asks to **decide** the normalization:
    and the trunk's many bins change with the hull's carving and a subject's girth as much as
    the arms' few bins change with the pose; the regression weighs bins by what they say
    about the pose. It is linear, fitted on the bank's own frames, and learned once per bank
-   (``add_action`` keeps it). The ridge is ``pose_ridge`` times the mean eigenvalue of Z'Z.
+   (``add_action`` keeps it). The ridge is ``pose_ridge`` times the mean eigenvalue of Z'Z;
+   ``pose_within`` fits it within each action only (``fit``'s ``target_groups``).
 
 ``transform(F) = [Z, Z @ W] / g`` with ``Z = (F - mean) / std`` (no W: ``Z / g``);
 ``inverse_transform`` undoes it. The fitted state is JSON-able (``to_dict`` / ``from_dict``)
@@ -87,7 +88,8 @@ class FeatureNormalizer:
     pose_weight : alpha of the pose block (module docstring, 3); 0: no block.
     pose_ridge : the pose regression's ridge, relative to the mean eigenvalue of Z'Z.
     pose_within : the caller fits the regression within each action (``fit``'s
-        ``target_groups``).
+        ``target_groups``). Off by default: on the tuning sets the regression across actions
+        helped every method more (README, "The pose block").
     """
 
     floor_frac: float = 1.0
@@ -99,7 +101,7 @@ class FeatureNormalizer:
     scale: float = 1.0
     pose_weight: float = 0.0
     pose_ridge: float = 0.005
-    pose_within: bool = True
+    pose_within: bool = False
     pose_map: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -259,7 +261,7 @@ class FeatureNormalizer:
                        # banks saved before the pose block have none
                        pose_weight=float(d.get("pose_weight", 0.0)),
                        pose_ridge=float(d.get("pose_ridge", 0.005)),
-                       pose_within=bool(d.get("pose_within", True)))
+                       pose_within=bool(d.get("pose_within", False)))
             if d.get("pose_map") is not None:
                 norm.pose_map = np.asarray(d["pose_map"], dtype=np.float64)
         except (KeyError, TypeError) as exc:

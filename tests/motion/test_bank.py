@@ -273,3 +273,28 @@ def test_bad_input():
     model = build_bank([a], gpdm_config=dataclasses.replace(CONFIG, max_iter=1)).models[0]
     with pytest.raises(ValueError, match="latent points"):
         dataclasses.replace(model, sample_frame=model.sample_frame[:-1])
+
+
+@pytest.mark.parametrize("within", [False, True])
+def test_the_pose_block_is_fitted_on_the_actions_frames_and_joint_positions(actions, within):
+    """``build_bank(normalizer=)`` fits the pose block on the real frames of the actions, in
+    bank order, against their root-relative joint positions (per action with
+    ``pose_within``), and every model learns the wider features."""
+    from hulltrack.descriptors.normalize import FeatureNormalizer
+    from hulltrack.motion.paths import pose_frame_positions
+
+    proto = FeatureNormalizer(pose_weight=1.0, pose_within=within)
+    bank = build_bank(actions[:2], "unified", gpdm_config=GPDMConfig(max_iter=3, num_threads=1),
+                      normalizer=proto)
+    assert proto.pose_map is None  # the prototype is not fitted
+    raw = np.concatenate([a.features for a in actions[:2]])
+    Y = np.concatenate([pose_frame_positions(a.motion).reshape(len(a.motion), -1)
+                        for a in actions[:2]])
+    groups = np.repeat([0, 1], [len(a.motion) for a in actions[:2]]) if within else None
+    expected = FeatureNormalizer(pose_weight=1.0, pose_within=within).fit(
+        raw, targets=Y, target_groups=groups)
+    np.testing.assert_allclose(bank.normalizer.pose_map, expected.pose_map, rtol=1e-9,
+                               atol=1e-12)
+    assert bank.models[0].gpdm.feature_dim == DIM + 51 == bank.normalizer.out_dim
+    assert bank.raw_feature_dim == DIM
+    assert bank.normalize(raw[:3]).shape == (3, DIM + 51)
