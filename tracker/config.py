@@ -38,6 +38,9 @@ HEADINGS = ("fixed", "track")
 JUMP_MODELS = ("selected", "all")
 """Whose particles may take an evidence jump (``TrackerConfig.jump_models``)."""
 
+MASS_EVIDENCE = ("unjumped", "all")
+"""Which particles' likelihoods update M5's model masses (``TrackerConfig.mass_evidence``)."""
+
 ESTIMATES = ("selected", "mixture")
 """Step 4's pose (``TrackerConfig.estimate``)."""
 
@@ -203,6 +206,22 @@ class TrackerConfig:
         at a wrong heading explains that heading, and the heading filter never leaves it.
     jump_models : "selected" (step 4's last selected model: the other models keep the
         evidence of their dynamics) | "all".
+    mass_evidence : "markov": which particles' likelihoods update a model's mass.
+        "unjumped" (default): those that did not take an evidence jump on the frame, each
+        model's mean over them (times its particle count, so that the sum over the model
+        is the same estimate); "all": every particle's. A model's mass is updated by its
+        filter's evidence, the frame's likelihood under the model's prediction, which the
+        mean over particles drawn from the dynamics estimates; a jumped particle was drawn
+        from the frame itself, so its likelihood counts the frame twice, and only in the
+        selected model (``jump_models="selected"``): the model that holds the mass keeps it
+        however badly its dynamics predicted the frame. The jumped particles still weigh in
+        the model's pose and in its resampling. Chosen on the training-only tuning sets
+        (``tools/experiment/tuning.toml``, volume, 200 particles, M5 RMS mm, "all" ->
+        "unjumped"): the 13_31 window (seeds 0-7) 166.6 [162.4-174.8] -> 164.7 [162.2-165.5]
+        mm, the right exercise named on 79 % of the frames away from transitions instead of
+        74 %; Sets 8 and 10-14 (seeds 0-2) within 0.6 mm (mean +0.2); shape contexts on
+        Sets 12-14 79.1 / 23.2 / 36.7 -> 78.2 / 23.4 / 37.6; the demo 13.5 -> 13.6 mm. With
+        jumps in every model (``jump_models="all"``) it had named 13_31's exercises on 39 %.
     dtype : "float32" | "float64", the predictors' dtype on the hot path.
     device : torch device of the predictions.
     num_threads : torch threads during ``track`` (restored after); None leaves torch's
@@ -239,6 +258,7 @@ class TrackerConfig:
     refine_prior: float = 1.0
     jump_share: float = 0.2
     jump_models: str = "selected"
+    mass_evidence: str = "unjumped"
     dtype: str = "float32"
     device: str = "cpu"
     num_threads: int | None = 1
@@ -256,7 +276,8 @@ class TrackerConfig:
                               ("model_mass", MODEL_MASSES), ("estimate", ESTIMATES),
                               ("estimate_guard", ESTIMATE_GUARDS),
                               ("action_label", ACTION_LABELS), ("heading", HEADINGS),
-                              ("jump_models", JUMP_MODELS)):
+                              ("jump_models", JUMP_MODELS),
+                              ("mass_evidence", MASS_EVIDENCE)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"unknown {name} {getattr(self, name)!r}; one of {allowed}")
         if self.dtype not in DTYPES:

@@ -175,6 +175,23 @@ class MarkovModelMass:
             counts[np.argsort(-(share - np.floor(share)), kind="stable")[:rest]] += 1
         return counts
 
+    @staticmethod
+    def evidence_weights(logc: np.ndarray, mid: np.ndarray, jumped: np.ndarray) -> np.ndarray:
+        """(P,) the log weights whose sum over each model is its mass estimated from the
+        particles that did not take an evidence jump (``TrackerConfig.mass_evidence``): a
+        jumped particle gets -inf, an unjumped one log c + log(n_k / u_k), n_k the model's
+        particles and u_k its unjumped ones. A model whose particles all jumped, or none,
+        keeps its weights."""
+        m = int(mid.max(initial=-1)) + 1
+        n = np.bincount(mid, minlength=m)
+        u = np.bincount(mid[~jumped], minlength=m)
+        mixed = ((u > 0) & (u < n))[mid]
+        out = np.array(logc, dtype=np.float64, copy=True)
+        out[mixed & jumped] = -np.inf
+        keep = mixed & ~jumped
+        out[keep] += np.log(n / np.maximum(u, 1))[mid[keep]]
+        return out
+
     def log_prior(self, mid: np.ndarray) -> np.ndarray:
         """(P,) log(pi_pred_k / n_k) of every particle, k its model, n_k its model's count."""
         n = np.bincount(mid, minlength=self.M).astype(np.float64)

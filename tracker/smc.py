@@ -141,6 +141,8 @@ class MultiModelFilter:
         self.x: torch.Tensor | None = None
         self.mid = np.zeros(0, dtype=np.int64)
         self.logw_next: np.ndarray | None = None
+        self.mass_logw_next: np.ndarray | None = None  # the masses' (``mass_evidence``)
+        self._jumped: np.ndarray | None = None  # this frame's evidence jumps, (P,) bool
         self.selected = -1
         self.last_pose: np.ndarray | None = None
         self.last_latent: np.ndarray | None = None
@@ -179,6 +181,7 @@ class MultiModelFilter:
         self, f: np.ndarray | None,
     ) -> tuple[torch.Tensor, np.ndarray, np.ndarray, bool]:
         ssm, rng, switch = self.ssm, self.rng, self.policies.switch
+        self._jumped = None
         held = None
         if isinstance(self.policies.selection, OracleSelection):
             self.policies.selection.t = self.t
@@ -194,14 +197,14 @@ class MultiModelFilter:
             x, mid = ssm.spread(self.P, rng)
         else:
             counts = (None if self.policies.mass is None
-                      else self.policies.mass.allocate(self.logw_next, self.mid))
+                      else self.policies.mass.allocate(self.mass_logw_next, self.mid))
             x, mid = ssm.propagate(self.x, self.mid, self.logw_next, rng, counts=counts)
             if ssm.portals and held is None:
                 x, mid = ssm.portal_moves(x, mid, rng, f)
             if self.config.jump_share > 0 and self.heading is None:
                 only = (self.selected if self.config.jump_models == "selected"
                         and self.selected >= 0 else None)
-                x, _ = ssm.evidence_jumps(x, mid, f, rng, only=only)
+                x, self._jumped = ssm.evidence_jumps(x, mid, f, rng, only=only)
         logc = self._log_weight(x, mid, f)
         if not np.isfinite(logc).any():
             if switch is not None:
@@ -209,6 +212,7 @@ class MultiModelFilter:
             x, mid = ssm.spread(self.P, rng)
             return x, mid, self._log_weight(x, mid, f), True
         if switch is not None and switch.applies(mid):
+            self._jumped = None  # the switch test redraws particles
             x, mid, logc = switch(ssm, rng, x, mid, logc, f)
             if self.heading is not None:  # the heading's scores of the switched particles
                 logc = self._log_weight(x, mid, f)
@@ -246,7 +250,11 @@ class MultiModelFilter:
             logc = np.zeros(self.P)
             if self.policies.mass is not None:
                 logc = self.policies.mass.log_prior(mid)
-        scores = self.ssm.model_scores(mid, logc)
+        mass_logc = logc
+        if (evidence and self.policies.mass is not None and self._jumped is not None
+                and self.config.mass_evidence == "unjumped"):
+            mass_logc = self.policies.mass.evidence_weights(logc, mid, self._jumped)
+        scores = self.ssm.model_scores(mid, mass_logc)
         if evidence:
             share, _ = normalize_log_weights(scores)
             sel = self.policies.selection.select(scores, mid, logc,
@@ -270,6 +278,8 @@ class MultiModelFilter:
         self.last_heading = heading
         switched = self.selected >= 0 and sel != self.selected
         self.logw_next = self.policies.next_log_weights(logc, mid, sel, evidence)
+        self.mass_logw_next = (self.logw_next if mass_logc is logc else
+                               self.policies.next_log_weights(mass_logc, mid, sel, evidence))
         self.x, self.mid = x, mid
         self.selected, self.last_pose, self.last_latent = sel, pose, xbar
         self.t += 1

@@ -59,6 +59,57 @@ def test_log_prior_makes_model_sums_the_predicted_masses():
     np.testing.assert_allclose(np.exp(mass.log_pred), 1 / 3)
 
 
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 5), st.integers(2, 12), st.floats(0.0, 1.0))
+def test_evidence_weights_sum_to_each_models_unjumped_mean(seed, M, n, share):
+    """Closed form: a model's summed weight is n_k times the mean c of its unjumped particles;
+    a model whose particles all jumped, or none, keeps its own sum."""
+    rng = np.random.default_rng(seed)
+    mid = np.repeat(np.arange(M), n)
+    logc = rng.normal(scale=3.0, size=len(mid))
+    jumped = rng.random(len(mid)) < share
+    out = MarkovModelMass.evidence_weights(logc, mid, jumped)
+    for k in range(M):
+        inm = mid == k
+        unj = inm & ~jumped
+        got = normalize_log_weights(out[inm])[1]
+        if 0 < unj.sum() < inm.sum():
+            want = np.log(inm.sum()) + normalize_log_weights(logc[unj])[1] - np.log(unj.sum())
+            assert np.isinf(out[inm & jumped]).all()
+        else:
+            want = normalize_log_weights(logc[inm])[1]
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
+
+
+def test_the_masses_come_from_the_unjumped_particles(fake):
+    """With ``mass_evidence="unjumped"`` step 4's scores are the models' log masses from the
+    particles that did not jump; the track's poses come from all of them, so "all" differs
+    only where a jump happened."""
+    bank, F, _, _ = fake
+    base = {"n_particles": 120, "jump_share": 0.3}
+    flt = MultiModelFilter(bank, "M5", TrackerConfig(mass_evidence="unjumped", **base), seed=3)
+    seen = 0
+    for f in F[:25]:
+        est = flt.step(bank.normalize(f))
+        jumped = flt._jumped
+        if jumped is None or not jumped.any():
+            continue
+        seen += 1
+        logc = est.particle_logc.astype(np.float64)
+        want = flt.ssm.model_scores(est.particle_model, MarkovModelMass.evidence_weights(
+            logc, est.particle_model, jumped))
+        np.testing.assert_allclose(est.log_scores, want, rtol=1e-5, atol=1e-4)
+    assert seen > 10
+    a = track(bank, F, "M5", TrackerConfig(mass_evidence="unjumped", **base), seed=3)
+    b = track(bank, F, "M5", TrackerConfig(mass_evidence="all", **base), seed=3)
+    assert not np.allclose(a.log_scores, b.log_scores)
+    c = track(bank, F, "M5", TrackerConfig(mass_evidence="unjumped", n_particles=120,
+                                           jump_share=0.0), seed=3)
+    d = track(bank, F, "M5", TrackerConfig(mass_evidence="all", n_particles=120,
+                                           jump_share=0.0), seed=3)
+    np.testing.assert_array_equal(c.poses, d.poses)  # no jumps: the same filter
+
+
 def test_resample_within_keeps_counts_and_models():
     ssm = BankStateSpace(fake_bank(), TrackerConfig(), portals=True)
     rng = np.random.default_rng(2)
@@ -132,7 +183,8 @@ def test_pose_labels_name_path_samples_by_the_nearer_end():
 
 @pytest.mark.parametrize("bad", [{"switch_rate": 0.0}, {"switch_rate": 0.5},
                                  {"min_share": 1.5}, {"model_mass": "x"},
-                                 {"estimate": "x"}, {"action_label": "x"}])
+                                 {"estimate": "x"}, {"action_label": "x"},
+                                 {"mass_evidence": "x"}])
 def test_config_refuses(bad):
     with pytest.raises(ValueError):
         TrackerConfig(**bad)
