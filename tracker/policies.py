@@ -185,11 +185,13 @@ class MarkovModelMass:
         m = int(mid.max(initial=-1)) + 1
         n = np.bincount(mid, minlength=m)
         u = np.bincount(mid[~jumped], minlength=m)
-        mixed = ((u > 0) & (u < n))[mid]
+        both = (u > 0) & (u < n)
+        adjust = np.zeros(m)
+        adjust[both] = np.log(n[both] / u[both])
         out = np.array(logc, dtype=np.float64, copy=True)
-        out[mixed & jumped] = -np.inf
-        keep = mixed & ~jumped
-        out[keep] += np.log(n / np.maximum(u, 1))[mid[keep]]
+        out[both[mid] & jumped] = -np.inf
+        keep = both[mid] & ~jumped
+        out[keep] += adjust[mid[keep]]
         return out
 
     def log_prior(self, mid: np.ndarray) -> np.ndarray:

@@ -81,6 +81,15 @@ def test_evidence_weights_sum_to_each_models_unjumped_mean(seed, M, n, share):
         assert got == pytest.approx(want, rel=1e-9, abs=1e-9)
 
 
+def test_evidence_weights_of_a_bank_with_an_empty_model():
+    """A model with no particles on the frame (portal moves can empty a floor) is no error."""
+    mid = np.array([1, 1, 1, 2, 2])
+    jumped = np.array([True, False, False, False, False])
+    with np.errstate(all="raise"):
+        out = MarkovModelMass.evidence_weights(np.zeros(5), mid, jumped)
+    np.testing.assert_allclose(out, [-np.inf, np.log(1.5), np.log(1.5), 0.0, 0.0])
+
+
 def test_the_masses_come_from_the_unjumped_particles(fake):
     """With ``mass_evidence="unjumped"`` step 4's scores are the models' log masses from the
     particles that did not jump; the track's poses come from all of them, so "all" differs
