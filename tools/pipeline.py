@@ -492,7 +492,7 @@ def _train(actions: Mapping[str, Path | Sequence[Path]], out: Path, kind: str, f
                           gpdm_config=config,
                           codebook=codebook.to_dict() if codebook is not None else None,
                           progress=factory,
-                          normalizer=(FeatureNormalizer() if pose_weight is None
+                          normalizer=(None if pose_weight is None
                                       else FeatureNormalizer(pose_weight=pose_weight)))
         bank.settings["captures"] = {n: _capture_list(p) for n, p in actions.items()}
         bank.settings["recon"] = asdict(recon)

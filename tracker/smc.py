@@ -330,10 +330,10 @@ def track(
         raise ValueError(f"features must be (T, F) with T >= 1, got {F.shape}")
     if oracle is not None and len(oracle) != len(F):
         raise ValueError(f"oracle has {len(oracle)} frames, the features {len(F)}")
-    flt = MultiModelFilter(bank, method, config, seed, oracle=oracle)
     if F.shape[1] != bank.raw_feature_dim:
         raise ValueError(f"features have {F.shape[1]} values per frame, the bank was trained "
                          f"on {bank.raw_feature_dim}")
+    flt = MultiModelFilter(bank, method, config, seed, oracle=oracle)
     ok = np.array([observation_ok(row) for row in F])
     Fn = None  # with a tracked heading only the turned candidates are normalized, per frame
     if flt.heading is None:

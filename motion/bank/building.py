@@ -136,9 +136,9 @@ def build_bank(
     if normalizer.pose_weight > 0:
         targets = np.concatenate([pose_frame_positions(a.motion).reshape(len(a.motion), -1)
                                   for a in actions])
-        labels = np.repeat(np.arange(len(actions)), [len(a.motion) for a in actions])
-    normalizer.fit(raw, groups, targets=targets,
-                   target_groups=labels if normalizer.pose_within else None)
+        if normalizer.pose_within:
+            labels = np.repeat(np.arange(len(actions)), [len(a.motion) for a in actions])
+    normalizer.fit(raw, groups, targets=targets, target_groups=labels)
     settings = {
         "gpdm": config.to_dict(),
         "path_options": options.to_dict(),

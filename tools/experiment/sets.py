@@ -354,9 +354,12 @@ class _Reader:
             raise self.fail(key, f"expected an integer >= {minimum}, got {obj!r}")
         return obj
 
-    def number(self, obj: Any, key: str) -> float:
-        if isinstance(obj, bool) or not isinstance(obj, (int, float)) or not obj > 0:
-            raise self.fail(key, f"expected a positive number, got {obj!r}")
+    def number(self, obj: Any, key: str, zero: bool = False) -> float:
+        """A number > 0 (>= 0 with ``zero``)."""
+        if (isinstance(obj, bool) or not isinstance(obj, (int, float))
+                or not (obj >= 0 if zero else obj > 0)):
+            raise self.fail(key, f"expected a {'non-negative' if zero else 'positive'} number, "
+                                 f"got {obj!r}")
         return float(obj)
 
     def array(self, obj: Any, key: str, n: int | None = None) -> list:
@@ -404,8 +407,8 @@ def _settings(r: _Reader, t: dict, key: str) -> Settings:
         seed=r.integer(t["seed"], f"{key}.seed"),
         track_seeds=(r.integer(t["track_seeds"], f"{key}.track_seeds", 1) if "track_seeds" in t
                      else 1),
-        pose_weight=(r.number(t["pose_weight"], f"{key}.pose_weight") if t.get("pose_weight")
-                     not in (None, 0) else 0.0))
+        pose_weight=(r.number(t["pose_weight"], f"{key}.pose_weight", zero=True)
+                     if "pose_weight" in t else 0.0))
 
 
 def _window(r: _Reader, obj: Any, key: str) -> tuple[int, int]:
