@@ -144,3 +144,45 @@ def test_several_seeds_pool_and_keep_the_first_seeds_tracks(shared_data, tmp_pat
     m5 = sorted(p.name for p in (tmp_path / "two" / "tracks").rglob("M5*.npz"))
     assert "M5.npz" in m5 and "M5_seed1.npz" in m5
     assert "Seed spread, volume" in (tmp_path / "two" / "tables.md").read_text()
+
+
+def test_the_runs_tracker_settings_reach_every_track_and_the_feature_optimum(monkeypatch,
+                                                                            tmp_path):
+    """``[settings] tracker``: the methods' and the oracle's tracks are made with those
+    TrackerConfig fields, and the budget's feature optimum with the same Eq. 1."""
+    from hulltrack.tools.experiment.sets import Settings
+    from hulltrack.tools.pipeline import ReconSettings
+
+    seen = {}
+
+    def fake_track(capture, bank, **kw):
+        seen["track"] = kw.get("tracker")
+        raise RuntimeError("stop")  # the wiring is all this test needs
+
+    monkeypatch.setattr(experiment_run, "track", fake_track)
+    settings = Settings(particles=30, tracker=(("jump_share", 0.3), ("sharpness", 1.0)))
+    ctx = experiment_run._Ctx(settings, ReconSettings(), load_spec().studio, False)
+    with pytest.raises(RuntimeError, match="stop"):
+        experiment_run._track(ctx, tmp_path / "cap", tmp_path / "bank", "M5", tmp_path / "t.npz")
+    assert seen["track"] == {"jump_share": 0.3, "sharpness": 1.0}
+    default = experiment_run._Ctx(Settings(particles=30), ReconSettings(), load_spec().studio,
+                                  False)
+    with pytest.raises(RuntimeError, match="stop"):
+        experiment_run._track(default, tmp_path / "cap", tmp_path / "bank", "M5",
+                              tmp_path / "t.npz")
+    assert seen["track"] is None
+
+    def fake_optimum(bank, raw, motion, labels, config=None):
+        seen["optimum"] = config
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(experiment_run, "feature_optimum_mm", fake_optimum)
+    monkeypatch.setattr(experiment_run, "load_bank", lambda p: None)
+    monkeypatch.setattr(experiment_run, "model_floor_mm", lambda b, m, lab: None)
+    monkeypatch.setattr(experiment_run, "capture_features", lambda *a, **k: (None, None, None))
+    monkeypatch.setattr(experiment_run.Capture, "open",
+                        staticmethod(lambda p: type("C", (), {"motion": lambda self: None})()))
+    with pytest.raises(RuntimeError, match="stop"):
+        experiment_run._model_floor(ctx, tmp_path / "bank", tmp_path / "cap", ("walk",))
+    assert seen["optimum"].sharpness == 1.0 and seen["optimum"].jump_share == 0.3
+    assert seen["optimum"].eq1_weights == (0.5, 0.5)

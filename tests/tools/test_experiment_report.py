@@ -174,3 +174,18 @@ def test_seed_spread_per_row_and_its_table():
     # one seed: no spread table
     assert not any("seed_rms" in cells for cells in _results()["budget"]["paper"]["volume"].values())
     assert "Seed spread" not in format_markdown(to_jsonable(_results()))
+
+
+def test_header_names_the_runs_filter_settings_and_pose_block():
+    """A run with ``tracker`` settings or a pose block says so above its tables; a run with
+    the defaults says neither."""
+    plain = format_markdown(to_jsonable(_results()))
+    assert "filter's settings" not in plain and "pose block: weight" not in plain
+    meta = {"date": "d", "machine": {"node": "n"}, "quick": True, "timing": {},
+            "settings": {"tracker": {"jump_share": 0.3, "estimate": "selected"},
+                         "pose_weight": 1.0}}
+    md = format_markdown(to_jsonable(build_results(meta, [_set()], _infos(), _records(),
+                                                   Settings(size=(64, 48)), paper=PAPER)))
+    assert ("The filter's settings other than the defaults: estimate = 'selected', "
+            "jump_share = 0.3.") in md
+    assert "The banks' pose block: weight 1." in md

@@ -142,6 +142,27 @@ def test_pose_weight_defaults_to_none_and_is_read():
                    "small.toml")
 
 
+def test_tracker_settings_default_to_none_and_are_checked():
+    """``tracker``: TrackerConfig fields for every filter of the run, checked when the file is
+    read (an unknown field, a bad value, the particles' own key, a nested value: one error
+    naming the key)."""
+    assert parse_spec(SMALL, "small.toml").settings.tracker == ()
+    spec = parse_spec(SMALL.replace(
+        "particles = 4", 'particles = 4\ntracker = { jump_share = 0.3, estimate = "selected" }'),
+        "small.toml")
+    assert spec.quick_settings.tracker == (("estimate", "selected"), ("jump_share", 0.3))
+    assert spec.settings.tracker == ()
+    for bad, key in (("{ jump_shar = 0.3 }", "settings.tracker.jump_shar"),
+                     ("{ jump_share = 2.0 }", "settings.tracker"),
+                     ("{ n_particles = 9 }", "settings.tracker.n_particles"),
+                     ('{ heading = "track" }', "settings.tracker.heading"),
+                     ("{ switch_rate = [0.1] }", "settings.tracker.switch_rate"),
+                     ("3", "settings.tracker")):
+        with pytest.raises(ExperimentSpecError, match=key.replace(".", r"\.")) as info:
+            parse_spec(SMALL.replace("seed = 3", f"seed = 3\ntracker = {bad}"), "small.toml")
+        assert "\n" not in str(info.value)
+
+
 def test_small_file_reads_as_written():
     spec = parse_spec(SMALL, "small.toml")
     assert spec.settings.size == (64, 48) and spec.settings.iters is None

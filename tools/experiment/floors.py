@@ -28,6 +28,7 @@ from hulltrack.tracker.budget import (
     feature_optimum,
     representation_floor_mm,
 )
+from hulltrack.tracker.config import TrackerConfig
 
 __all__ = ["feature_optimum_mm", "model_floor_mm", "nearest_pose_mm", "scored_frames"]
 
@@ -78,20 +79,23 @@ def model_floor_mm(bank: ModelBank, test: Motion, labels: Sequence[str]
 
 
 def feature_optimum_mm(bank: ModelBank, features_raw: np.ndarray, test: Motion,
-                       labels: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+                       labels: Sequence[str], config: TrackerConfig | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """(T,) per-frame RMS (mm) of the feature optimum (``tracker.budget.feature_optimum``):
     the pose the bank's models express at the latent point Eq. 1 likes best for each frame's
     raw feature ``features_raw`` (T, F), without dynamics; between the model floor and this
     figure lies what the features cannot tell apart, between it and the oracle track what the
     filter adds or loses. NaN where the frame's action has no model, or without evidence.
-    And (T,) the action the optimum names ("" without evidence)."""
+    And (T,) the action the optimum names ("" without evidence). ``config``: the filter's
+    settings (Eq. 1's weights; None: the defaults)."""
     from hulltrack.tracker.metrics import pose_error
 
     labels = np.asarray(list(labels), dtype=object)
     if len(labels) != len(test) or len(features_raw) != len(test):
         raise ValueError(f"{len(labels)} labels and {len(features_raw)} features for the "
                          f"{len(test)} frames of {test.name!r}")
-    poses, model, action = feature_optimum(bank, bank.normalize(np.asarray(features_raw)))
+    poses, model, action = feature_optimum(bank, bank.normalize(np.asarray(features_raw)),
+                                           config=config)
     ok = model >= 0
     out = np.full(len(test), np.nan)
     if ok.any():

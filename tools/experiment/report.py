@@ -214,7 +214,12 @@ def _header(meta: dict, default_tf: int) -> list[str]:
              + (f" (each track with {s['track_seeds']} seeds of the filter, pooled)"
                 if (s.get("track_seeds") or 1) > 1 else "") + ", GPDM d = 6, "
              f"{s.get('iters') or 200} L-BFGS iterations at most; crossfades of "
-             f"{s.get('transition_frames', default_tf)} frames."), ""]
+             f"{s.get('transition_frames', default_tf)} frames."
+             + (f" The banks' pose block: weight {s['pose_weight']:g}."
+                if s.get("pose_weight") else "")
+             + (" The filter's settings other than the defaults: "
+                + ", ".join(f"{k} = {v!r}" for k, v in sorted(s["tracker"].items())) + "."
+                if s.get("tracker") else "")), ""]
 
 
 def _error_tables(results: dict, paper: dict) -> list[str]:

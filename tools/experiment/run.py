@@ -80,6 +80,7 @@ from hulltrack.tools.pipeline import (
     describe,
     evaluate,
     track,
+    tracker_config,
     train,
 )
 
@@ -207,7 +208,7 @@ def _track(ctx: _Ctx, capture: Path, bank: Path, method: str, out: Path,
                        seed=ctx.settings.seed if seed is None else seed, recon=ctx.recon,
                        out=out, rrd=rrd,
                        progress=ctx.progress, compare=compare, oracle=oracle is not None,
-                       oracle_labels=oracle)
+                       oracle_labels=oracle, tracker=dict(ctx.settings.tracker) or None)
         report = evaluate(out) | {"track": str(out)}
         return report, list(result.selected_action), time.perf_counter() - t0
 
@@ -247,7 +248,9 @@ def _model_floor(ctx: _Ctx, bank: Path, capture: Path, labels: tuple[str, ...]
         motion = cap.motion()
         floor = model_floor_mm(b, motion, labels)
         raw, _, _ = capture_features(cap, b, ctx.recon, progress=False)
-        optimum = feature_optimum_mm(b, raw, motion, labels)
+        optimum = feature_optimum_mm(b, raw, motion, labels,
+                                     config=tracker_config(ctx.settings.particles,
+                                                           tracker=dict(ctx.settings.tracker)))
         return floor, optimum, time.perf_counter() - t0
 
 
@@ -568,7 +571,8 @@ def run_experiment(data: Path | None, out: Path, quick: bool, sets: list[int] | 
             "sets": chosen, "protocols": list(protocols), "jobs": workers.jobs,
             "spec": None if spec_file is None else str(spec.path),
             "scheduler": scheduler,
-            "settings": asdict(settings) | {"voxel_m": ctx.recon.voxel,
+            "settings": asdict(settings) | {"tracker": dict(settings.tracker),
+                                            "voxel_m": ctx.recon.voxel,
                                             "cameras": spec.studio.cameras,
                                             "placement": spec.studio.placement,
                                             "loso_features": list(run.features("loso"))},

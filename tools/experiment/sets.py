@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import functools
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from hulltrack.motion.registry import FEATURE_TYPES, METHODS
 from hulltrack.tools.io.errors import UserError
+from hulltrack.tracker.config import TrackerConfig
 
 __all__ = ["SPEC_FILE", "Clip", "Crossfade", "ExperimentSet", "ExperimentSpec",
            "ExperimentSpecError", "Loso", "QuickRules", "Sequence", "Settings", "Studio",
@@ -147,6 +148,8 @@ class Settings:
     seed: int = 0
     track_seeds: int = 1  # every sequence is tracked with seeds seed .. seed + track_seeds - 1
     pose_weight: float = 0.0  # the banks' pose block (descriptors.normalize); 0: none
+    # every filter's other TrackerConfig fields, as sorted (name, value) pairs; (): defaults
+    tracker: tuple[tuple[str, Any], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -373,7 +376,10 @@ class _Reader:
 
 
 _SETTINGS = ("size", "particles", "iters", "features", "transition_frames", "seed", "track_seeds",
-             "pose_weight")
+             "pose_weight", "tracker")
+# TrackerConfig fields a spec may not set: the particles are ``particles``; the experiment's
+# subjects face the training captures' way
+_TRACKER_OWN = ("n_particles", "heading")
 _QUICK = ("train_clips", "train_frames", "t1_frames", "t2_sequences", "t2_clips", "t2_frames",
           "suffix")
 _QUICK_EXTRA = ("settings", "sets", "set")
@@ -408,7 +414,23 @@ def _settings(r: _Reader, t: dict, key: str) -> Settings:
         track_seeds=(r.integer(t["track_seeds"], f"{key}.track_seeds", 1) if "track_seeds" in t
                      else 1),
         pose_weight=(r.number(t["pose_weight"], f"{key}.pose_weight", zero=True)
-                     if "pose_weight" in t else 0.0))
+                     if "pose_weight" in t else 0.0),
+        tracker=_tracker(r, t["tracker"], f"{key}.tracker") if "tracker" in t else ())
+
+
+def _tracker(r: _Reader, obj: Any, key: str) -> tuple[tuple[str, Any], ...]:
+    """The ``tracker`` setting: ``TrackerConfig`` fields other than its defaults, checked by
+    building the config (an unknown field or a bad value names the key)."""
+    t = r.table(obj, key, tuple(f.name for f in fields(TrackerConfig)
+                                if f.name not in _TRACKER_OWN))
+    for k, v in t.items():
+        if isinstance(v, (dict, list)):
+            raise r.fail(f"{key}.{k}", f"expected a number or a string, got {type(v).__name__}")
+    try:
+        TrackerConfig(**t)
+    except (TypeError, ValueError) as exc:
+        raise r.fail(key, str(exc)) from None
+    return tuple(sorted(t.items()))
 
 
 def _window(r: _Reader, obj: Any, key: str) -> tuple[int, int]:
