@@ -364,8 +364,10 @@ def test_kill_train_then_rerun_and_two_trains_at_once(tiny, bank, tmp_path):
     res = [(q.wait(timeout=300), *q.communicate()) for q in procs]
     assert sorted(rc for rc, _, _ in res) == [0, 2], res
     loser = next(err for rc, _, err in res if rc)
-    assert "Traceback" not in loser and re.search(r"bank2: (pid \d+ is writing it|a bank is there)",
-                                                  loser), loser
+    # the holder's pid is named once it has written it into the lock file; a loser that
+    # comes in between the winner's flock and that write is told "another process"
+    assert "Traceback" not in loser and re.search(
+        r"bank2: ((pid \d+|another process) is writing it|a bank is there)", loser), loser
     assert [p.name for p in tmp_path.rglob("*") if is_temp_name(p.name)] == []
     ref = tmp_path / "ref"
     pipeline.train({"walk": tiny}, ref, recon=COARSE, iters=3, progress=False)
