@@ -239,6 +239,26 @@ def test_a_second_writer_of_a_bank_is_told(tiny, tmp_path):
         holder.wait()
 
 
+def test_a_writer_of_a_bank_being_read_is_told_so(tmp_path):
+    """A reader (``track`` holds its bank's lock shared) is not called the writer: the lock
+    file still holds the last writer's pid, which the message must not name."""
+    out = tmp_path / "b"
+    with bank_lock(out):  # this process, the last writer, leaves its pid in the file
+        pass
+    holder = _hold(f"bank_lock({str(out)!r}, wait=True, shared=True)", 30, tmp_path)
+    try:
+        with pytest.raises(LockedError, match="b: another process is reading it; try again"), \
+                bank_lock(out):
+            pass
+        with bank_lock(out, wait=True, shared=True):  # readers share it
+            pass
+    finally:
+        holder.kill()
+        holder.wait()
+    with bank_lock(out):  # and a killed reader leaves no lock behind
+        pass
+
+
 def test_writers_of_one_capture_wait_for_each_other(tiny, tmp_path):
     cap_dir = _copy(tiny, tmp_path)
     holder = _hold(f"derived_lock({str(cap_dir)!r})", 1.0, tmp_path)

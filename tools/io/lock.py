@@ -45,6 +45,21 @@ def _holder(fd: int) -> str:
     return f"pid {text}" if text.isdigit() else "another process"
 
 
+def _busy(fd: int, shared: bool) -> str:
+    """Who holds the lock a non-waiting locker did not get: a writer (named by the pid it
+    wrote into the lock file) or, for a writer, readers only (the file then still holds the
+    last writer's pid, which must not be named)."""
+    if not shared:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            pass
+        else:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            return "another process is reading it"
+    return f"{_holder(fd)} is writing it"
+
+
 @contextlib.contextmanager
 def locked(lockfile: str | Path, what: str, *, wait: bool = True,
            shared: bool = False) -> Iterator[None]:
@@ -76,7 +91,7 @@ def locked(lockfile: str | Path, what: str, *, wait: bool = True,
             fcntl.flock(fd, mode | fcntl.LOCK_NB)
         except BlockingIOError:
             if not wait:
-                raise LockedError(f"{what}: {_holder(fd)} is writing it; try again when it is "
+                raise LockedError(f"{what}: {_busy(fd, shared)}; try again when it is "
                                   "done") from None
             fcntl.flock(fd, mode)
         if not shared:
