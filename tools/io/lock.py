@@ -37,18 +37,10 @@ _held: dict[str, list] = {}
 _guard = threading.Lock()
 
 
-def _holder(fd: int) -> str:
-    try:
-        text = os.pread(fd, 64, 0).decode(errors="replace").strip()
-    except OSError:
-        text = ""
-    return f"pid {text}" if text.isdigit() else "another process"
-
-
 def _busy(fd: int, shared: bool) -> str:
-    """Who holds the lock a non-waiting locker did not get: a writer (named by the pid it
-    wrote into the lock file) or, for a writer, readers only (the file then still holds the
-    last writer's pid, which must not be named)."""
+    """Who holds the lock a non-waiting locker did not get: a writer, named by the pid it
+    wrote into the lock file (or "another process" before it has), or, for a writer, readers
+    only (the file then still holds the last writer's pid, which must not be named)."""
     if not shared:
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
@@ -57,7 +49,12 @@ def _busy(fd: int, shared: bool) -> str:
         else:
             fcntl.flock(fd, fcntl.LOCK_UN)
             return "another process is reading it"
-    return f"{_holder(fd)} is writing it"
+    try:
+        text = os.pread(fd, 64, 0).decode(errors="replace").strip()
+    except OSError:
+        text = ""
+    who = f"pid {text}" if text.isdigit() else "another process"
+    return f"{who} is writing it"
 
 
 @contextlib.contextmanager
