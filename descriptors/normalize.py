@@ -89,7 +89,7 @@ class FeatureNormalizer:
     pose_ridge : the pose regression's ridge, relative to the mean eigenvalue of Z'Z.
     pose_within : the caller fits the regression within each action (``fit``'s
         ``target_groups``). Off by default: on the tuning sets the regression across actions
-        helped every method more (README, "The pose block").
+        helped every method more (docs/results/decisions.md, "The pose block").
     """
 
     floor_frac: float = 1.0

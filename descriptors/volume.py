@@ -118,7 +118,7 @@ def subject_scale(frames: Iterable[tuple[np.ndarray, np.ndarray]], rule: str = "
     R, by either rule, is the median over frames of the median horizontal distance of the
     surface voxels from the centre line. (Its 10th percentile would be steadier across one
     subject's captures, 0.138-0.175 m against 0.142-0.228 m on the 13_31 segments, but it
-    did worse on the cross-subject training checks: README, "Results".) A capture with no body voxel near the centre line on any frame falls back to the
+    did worse on the cross-subject training checks: docs/results/decisions.md.) A capture with no body voxel near the centre line on any frame falls back to the
     hull's extent for H.
     """
     if rule not in ("stature", "extent"):
